@@ -1,1 +1,33 @@
+"""Synthetic measurements from space-time wave fields: buoys (case A) and X-band radar (case B).
 
+Pure, batched torch functions of fields shaped ``(..., nx, nt)``; they import nothing of
+pinowave but ``physics``.
+"""
+
+from pinowave.sensors.buoys import SensorInputError, buoy_indices, buoy_series
+from pinowave.sensors.radar import (
+    DEFAULT_ANTENNA_HEIGHT,
+    DEFAULT_INTERVAL,
+    nominal_incidence_angle,
+    radar_intensity,
+    radar_snapshots,
+    shadow_mask,
+    snapshot_stride,
+    surface_slope,
+    tilt_modulation,
+)
+
+__all__ = [
+    "DEFAULT_ANTENNA_HEIGHT",
+    "DEFAULT_INTERVAL",
+    "SensorInputError",
+    "buoy_indices",
+    "buoy_series",
+    "nominal_incidence_angle",
+    "radar_intensity",
+    "radar_snapshots",
+    "shadow_mask",
+    "snapshot_stride",
+    "surface_slope",
+    "tilt_modulation",
+]
