@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from pinowave.physics.constants import GRAVITY, PhysicsInputError
-from pinowave.physics.dispersion import angular_frequency, wavenumber
+from pinowave.physics.dispersion import angular_frequency, group_velocity, wavenumber
 
 
 def test_deep_water_and_shallow_water_limits():
@@ -71,3 +71,18 @@ def test_bad_depth_is_rejected_with_a_clear_message(bad_depth):
 def test_integer_omega_tensor_is_rejected():
     with pytest.raises(PhysicsInputError, match="floating-point"):
         wavenumber(torch.tensor([1, 2]), 10.0)
+
+
+@pytest.mark.parametrize("depth", [5.0, 100.0, math.inf])
+def test_group_velocity_is_the_derivative_of_the_dispersion_relation(depth):
+    k = torch.linspace(1e-3, 2.0, 200, dtype=torch.float64).requires_grad_(True)
+    angular_frequency(k, depth).sum().backward()
+    torch.testing.assert_close(group_velocity(k.detach(), depth), k.grad, rtol=1e-12, atol=0)
+
+
+def test_group_velocity_limits():
+    zero = torch.zeros(1, dtype=torch.float64)
+    assert group_velocity(zero, 10.0).item() == pytest.approx(math.sqrt(GRAVITY * 10.0), rel=1e-15)
+    k = torch.tensor([0.1], dtype=torch.float64)
+    # Deep water: half the phase speed.
+    assert group_velocity(k, math.inf).item() == pytest.approx(0.5 * math.sqrt(GRAVITY / 0.1), rel=1e-15)

@@ -111,3 +111,23 @@ def test_bad_arguments_raise_one_line_errors():
         spectral_derivative(torch.zeros(4), 1.0, order=-1)
     with pytest.raises(PhysicsInputError, match="spacing must be"):
         spectral_derivative(torch.zeros(4), 0.0)
+
+
+@pytest.mark.parametrize("nx, nt", [(500, 500), (4, 25), (7, 3), (1, 1)])
+def test_central_region_is_the_documented_fraction(nx, nt):
+    from pinowave.physics.regions import central_slices
+
+    slice_x, slice_t = central_slices(nx, nt)
+    x, t = np.arange(nx)[slice_x], np.arange(nt)[slice_t]
+    assert x[0] == math.floor(0.25 * nx) and x[-1] == nx - math.floor(0.25 * nx) - 1
+    assert t[0] == math.floor(0.04 * nt) and t[-1] == nt - math.floor(0.04 * nt) - 1
+    if (nx, nt) == (500, 500):
+        # The paper's grid: x 125 .. 374 (half the points), t 20 .. 479.
+        assert (slice_x.start, slice_x.stop, slice_t.start, slice_t.stop) == (125, 375, 20, 480)
+
+
+def test_central_region_rejects_non_positive_sizes():
+    from pinowave.physics.regions import central_slices
+
+    with pytest.raises(PhysicsInputError, match="nt must be a positive int"):
+        central_slices(10, 0)

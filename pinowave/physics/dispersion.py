@@ -104,3 +104,31 @@ def _solve_x_tanh_x(y: torch.Tensor) -> torch.Tensor:
         if not bool((step.abs() > 4.0 * eps * x.abs()).any()):
             break
     return x
+
+
+def group_velocity(k: torch.Tensor, depth: float, g: float = GRAVITY) -> torch.Tensor:
+    """Group velocity c_g = d omega / dk = (omega / 2k) (1 + 2kd / sinh(2kd)).
+
+    Args:
+        k: Wavenumber [rad/m], any shape; the sign is ignored.
+        depth: Water depth d [m], positive, ``math.inf`` for deep water.
+        g: Gravitational acceleration [m/s^2].
+
+    Returns:
+        c_g [m/s], same shape, dtype and device as ``k``; at k = 0 the shallow-water limit
+        sqrt(g d) (infinite in deep water).
+
+    Raises:
+        PhysicsInputError: If ``depth`` or ``g`` is not positive.
+    """
+    _check_depth_and_gravity("group_velocity", depth, g)
+    k_abs = k.abs()
+    if math.isinf(depth):
+        return 0.5 * torch.sqrt(g / k_abs)
+    two_kd = 2.0 * k_abs * depth
+    # 2kd / sinh(2kd) -> 1 as k -> 0 and -> 0 (sinh overflows to inf) in deep water.
+    shoaling = torch.where(two_kd > 0, two_kd / torch.sinh(two_kd), torch.ones_like(two_kd))
+    phase_speed = torch.where(
+        k_abs > 0, angular_frequency(k_abs, depth, g) / k_abs.clamp_min(torch.finfo(k.dtype).tiny), math.sqrt(g * depth)
+    )
+    return 0.5 * phase_speed * (1.0 + shoaling)
