@@ -80,12 +80,14 @@ def _stop_process(proc: subprocess.Popen, first_signal: int, timeout: float) -> 
 def find_postgres_bindir() -> Path | None:
     """The directory holding ``initdb`` and ``postgres``, or None if PostgreSQL is absent.
 
-    Looks at ``$PINOWAVE_PG_BINDIR``, then ``PATH``, then Debian's
+    ``$PINOWAVE_PG_BINDIR`` if set (and only it), else ``PATH``, then Debian's
     ``/usr/lib/postgresql/<version>/bin`` (newest version first).
     """
-    candidates: list[Path] = []
     if os.environ.get("PINOWAVE_PG_BINDIR"):
-        candidates.append(Path(os.environ["PINOWAVE_PG_BINDIR"]))
+        # an explicit choice is honoured or reported, never replaced by another installation
+        bindir = Path(os.environ["PINOWAVE_PG_BINDIR"])
+        return bindir if (bindir / "initdb").is_file() and (bindir / "postgres").is_file() else None
+    candidates: list[Path] = []
     found = shutil.which("initdb")
     if found:
         candidates.append(Path(found).resolve().parent)
@@ -180,8 +182,10 @@ def start_postgres(root: Path | None = None, timeout: float = 60.0) -> Postgres:
     bindir = find_postgres_bindir()
     if bindir is None:
         raise ServiceUnavailable(
-            "PostgreSQL binaries (initdb, postgres) not found: apt-get install -y postgresql, "
-            "or set PINOWAVE_PG_BINDIR"
+            "PostgreSQL binaries (initdb, postgres) not found"
+            + (f" in PINOWAVE_PG_BINDIR={os.environ['PINOWAVE_PG_BINDIR']}"
+               if os.environ.get("PINOWAVE_PG_BINDIR") else "")
+            + ": apt-get install -y postgresql, or set PINOWAVE_PG_BINDIR"
         )
     try:
         # SQLAlchemy 2.1 maps postgresql:// URLs (MLflow, Optuna) to psycopg version 3
