@@ -51,6 +51,9 @@ services:
       timeout: 5s
       retries: 12
       start_period: 10s
+    # for workers outside the stack (pinowave sweep --storage postgresql://...@localhost:5432/optuna)
+    ports:
+      - 127.0.0.1:${POSTGRES_PORT:-5432}:5432
     restart: unless-stopped
 
   mlflow:
