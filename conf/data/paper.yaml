@@ -1,0 +1,44 @@
+# The paper's dataset (Ehlers et al., PINO wave reconstruction, Sec. II.C.1; FACTS.md):
+# 11 peak wavelengths x 12 steepnesses x 8 random-phase samples = 1056 samples,
+# 500 x 500 saved points (1953 m x 100 s), 5 buoys, radar snapshots every 2 s.
+#   pinowave generate --config conf/data/paper.yaml --out data/paper.h5
+grid:
+  domain_length: 2000.0   # m, periodic HOSM domain (2000 m / 512 = 3.906 m, the paper's dx)
+  n_points: 512
+  saved_points: 500       # first 500 points saved: 1953 m, not periodic (like real data)
+  dt_out: 0.2             # s
+  n_steps_out: 500        # 100 s record
+depth: 500.0              # m (authors' code; effectively deep for 100-200 m waves)
+spectrum:
+  gamma: 3.3
+  sigma_a: 0.07
+  sigma_b: 0.09
+sea_states:
+  peak_wavelengths: {start: 100.0, stop: 200.0, step: 10.0}   # m
+  steepnesses: {start: 0.02, stop: 0.13, step: 0.01}          # epsilon = k_p Hs / 2
+  samples_per_combination: 8
+  base_seed: 0
+physics:
+  order: 4
+  truncation: consistent  # West et al. (1987), as HOS-ocean
+  relaxation_periods: 20.0
+  ramp_periods: 5.0       # Dommermuth ramp time constant T_a in Tp (our choice: "a few Tp")
+  dt: null                # HOSM's own time step
+sensors:
+  n_buoys: 5              # indices 125, 187, 249, 311, 374 (x = 488.3 ... 1460.9 m)
+  buoy_positions: null
+  radar:
+    enabled: true
+    antenna_height: 30.0  # m, not given in the paper (20-45 m typical); our choice
+    c1: 1.0               # calibration constants, not given in the paper
+    c2: 0.0
+    interval: 2.0         # s, rotation period: 50 snapshots per 100 s
+    noise_std: 0.0
+split:
+  train: 0.6              # 634 / 211 / 211, stratified by (Lp, epsilon)
+  val: 0.2
+  test: 0.2
+  seed: 0
+batch_size: 16
+dtype: float64
+device: cpu

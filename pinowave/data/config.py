@@ -1,0 +1,500 @@
+"""The synthetic-data generation config (``conf/data/*.yaml``), validated before any work.
+
+The YAML mirrors :class:`GenerationConfig`; every section and key is optional and defaults to
+the paper's design (FACTS.md). Unknown keys are errors (with a suggestion), so a typo never
+silently falls back to a default. ``peak_wavelengths`` and ``steepnesses`` are a list, a single
+number, or an inclusive range ``{start: 100, stop: 200, step: 10}``; they are stored expanded,
+so two spellings of the same design are the same config.
+
+Every problem raises :class:`ConfigError` with one line naming the file, the key and the value.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import json
+import math
+import os
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+import yaml
+
+from pinowave.physics.constants import PhysicsInputError
+from pinowave.sensors import buoy_indices, snapshot_stride
+
+MIN_POINTS_PER_WAVELENGTH: float = 8.0
+"""Fewest grid points per peak wavelength we accept (the spectrum then still has a resolved
+tail up to about 4 k_p below the Nyquist wavenumber)."""
+
+MAX_STEEPNESS: float = 0.2
+"""Largest accepted epsilon = k_p Hs / 2: irregular seas break well below that."""
+
+ANTENNA_CLEARANCE_HS: float = 2.0
+"""The antenna must stand higher than this many Hs of the highest sea state (a crest of 2 Hs
+is already a rogue wave); the radar model needs the antenna above the surface."""
+
+TRUNCATIONS: tuple[str, ...] = ("consistent", "full")
+"""HOSM evolution-equation truncations (FACTS.md: consistent West et al. 1987 is the default)."""
+
+DTYPES: tuple[str, ...] = ("float32", "float64")
+
+
+class ConfigError(ValueError):
+    """Invalid generation config: one line naming the source, the key and the value."""
+
+
+@dataclass(frozen=True)
+class GridConfig:
+    """Periodic HOSM domain and the saved window.
+
+    Attributes:
+        domain_length: Length of the periodic simulation domain [m].
+        n_points: Grid points of the simulation domain (dx = domain_length / n_points).
+        saved_points: Points saved, the first ``saved_points`` of the domain (not periodic).
+        dt_out: Saved time step [s].
+        n_steps_out: Saved time steps (record length n_steps_out * dt_out).
+    """
+
+    domain_length: float = 2000.0
+    n_points: int = 512
+    saved_points: int = 500
+    dt_out: float = 0.2
+    n_steps_out: int = 500
+
+    @property
+    def dx(self) -> float:
+        """Grid spacing [m]."""
+        return self.domain_length / self.n_points
+
+
+@dataclass(frozen=True)
+class SpectrumConfig:
+    """JONSWAP-TMA shape parameters (paper Sec. II.C.1)."""
+
+    gamma: float = 3.3
+    sigma_a: float = 0.07
+    sigma_b: float = 0.09
+
+
+@dataclass(frozen=True)
+class SeaStatesConfig:
+    """The design: every (Lp, epsilon) combination, ``samples_per_combination`` times.
+
+    Attributes:
+        peak_wavelengths: Lp values [m].
+        steepnesses: epsilon = k_p Hs / 2 values.
+        samples_per_combination: Random-phase samples per (Lp, epsilon).
+        base_seed: Entropy from which every sample's phase seed is derived.
+    """
+
+    peak_wavelengths: tuple[float, ...] = tuple(float(v) for v in range(100, 201, 10))
+    steepnesses: tuple[float, ...] = tuple(round(0.02 + 0.01 * i, 10) for i in range(12))
+    samples_per_combination: int = 8
+    base_seed: int = 0
+
+
+@dataclass(frozen=True)
+class PhysicsConfig:
+    """HOSM settings.
+
+    Attributes:
+        order: Order M of the HOSM series.
+        truncation: "consistent" (West et al. 1987, default) or "full" products.
+        relaxation_periods: Simulated time before recording, in peak periods Tp.
+        ramp_periods: Time constant T_a of the Dommermuth (2000) ramp of the nonlinear terms,
+            in peak periods (the ramp is complete after about 1.5 T_a).
+        dt: Internal HOSM time step [s], or None for the solver's own (adaptive) choice;
+            ``grid.dt_out`` must be a multiple of it.
+    """
+
+    order: int = 4
+    truncation: str = "consistent"
+    relaxation_periods: float = 20.0
+    ramp_periods: float = 5.0
+    dt: float | None = None
+
+
+@dataclass(frozen=True)
+class RadarConfig:
+    """Synthetic X-band radar (paper Eqs. 3-4); c1, c2 and the height are our choices.
+
+    Attributes:
+        enabled: Whether radar snapshots (and the calibration buoy series) are generated.
+        antenna_height: Antenna height above still water [m].
+        c1: Tilt-modulation scale.
+        c2: Tilt-modulation offset.
+        interval: Rotation period between snapshots [s], a multiple of ``grid.dt_out``.
+        noise_std: Standard deviation of additive Gaussian intensity noise (0: none).
+    """
+
+    enabled: bool = True
+    antenna_height: float = 30.0
+    c1: float = 1.0
+    c2: float = 0.0
+    interval: float = 2.0
+    noise_std: float = 0.0
+
+
+@dataclass(frozen=True)
+class SensorsConfig:
+    """Buoys and radar.
+
+    Attributes:
+        n_buoys: Buoys at ``buoy_indices(saved_points, n_buoys)`` (ignored with
+            ``buoy_positions``); the calibration buoy of the radar case is the middle one.
+        buoy_positions: Explicit buoy positions [m] inside the saved window, snapped to the
+            nearest grid point; None for the default layout.
+        radar: Radar settings.
+    """
+
+    n_buoys: int = 5
+    buoy_positions: tuple[float, ...] | None = None
+    radar: RadarConfig = field(default_factory=RadarConfig)
+
+
+@dataclass(frozen=True)
+class SplitConfig:
+    """Fractions of the train / val / test split, stratified by (Lp, epsilon)."""
+
+    train: float = 0.6
+    val: float = 0.2
+    test: float = 0.2
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class GenerationConfig:
+    """Everything ``pinowave generate`` needs; the defaults are the paper's 1056 samples.
+
+    Attributes:
+        grid: Simulation domain and saved window.
+        depth: Water depth [m] (``.inf`` in YAML for deep water).
+        spectrum: JONSWAP-TMA shape.
+        sea_states: The (Lp, epsilon, replicate) design and its seeds.
+        physics: HOSM settings.
+        sensors: Buoys and radar.
+        split: Split fractions and seed.
+        batch_size: Samples of one Lp integrated together.
+        dtype: Simulation precision ("float64" or "float32"); the file stores float32.
+        device: Torch device of the simulation ("cpu", "cuda", "cuda:1", ...).
+    """
+
+    grid: GridConfig = field(default_factory=GridConfig)
+    depth: float = 500.0
+    spectrum: SpectrumConfig = field(default_factory=SpectrumConfig)
+    sea_states: SeaStatesConfig = field(default_factory=SeaStatesConfig)
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig)
+    sensors: SensorsConfig = field(default_factory=SensorsConfig)
+    split: SplitConfig = field(default_factory=SplitConfig)
+    batch_size: int = 16
+    dtype: str = "float64"
+    device: str = "cpu"
+
+    # ------------------------------------------------------------------ derived
+    @property
+    def n_samples(self) -> int:
+        """Planned samples: combinations times samples per combination."""
+        states = self.sea_states
+        return len(states.peak_wavelengths) * len(states.steepnesses) * states.samples_per_combination
+
+    def buoy_grid_indices(self) -> list[int]:
+        """Buoy indices into the saved window (validated config)."""
+        grid = self.grid
+        if self.sensors.buoy_positions is None:
+            return buoy_indices(grid.saved_points, self.sensors.n_buoys).tolist()
+        return [int(round(position / grid.dx)) for position in self.sensors.buoy_positions]
+
+    def calibration_grid_index(self) -> int:
+        """The calibration buoy of the radar case: the middle buoy."""
+        indices = self.buoy_grid_indices()
+        return indices[len(indices) // 2]
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict (lists for tuples), the form stored in the file."""
+        return _to_plain(dataclasses.asdict(self))
+
+    def to_json(self) -> str:
+        """Canonical JSON (sorted keys): equal configs give equal strings."""
+        return json.dumps(self.to_dict(), sort_keys=True)
+
+    def replace(self, **changes: Any) -> GenerationConfig:
+        """A validated copy with top-level fields changed (e.g. ``batch_size``, ``device``)."""
+        updated = dataclasses.replace(self, **changes)
+        updated.validate("overrides")
+        return updated
+
+    # ------------------------------------------------------------------ loading
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any] | None, source: str = "config") -> GenerationConfig:
+        """Build and validate a config from nested mappings (as loaded from YAML).
+
+        Raises:
+            ConfigError: On an unknown key, a value of the wrong type, or a failed check.
+        """
+        config = _build(cls, data or {}, source, prefix="")
+        config.validate(source)
+        return config
+
+    @classmethod
+    def from_yaml(cls, path: str | os.PathLike[str]) -> GenerationConfig:
+        """Load and validate a YAML file.
+
+        Raises:
+            ConfigError: If the file is missing, not YAML, not a mapping, or invalid.
+        """
+        source = str(path)
+        try:
+            text = Path(path).read_text()
+        except FileNotFoundError:
+            raise ConfigError(f"{source}: no such config file") from None
+        except OSError as error:
+            raise ConfigError(f"{source}: cannot be read ({error.strerror or error})") from None
+        try:
+            data = yaml.safe_load(text)
+        except yaml.YAMLError as error:
+            mark = getattr(error, "problem_mark", None)
+            where = f" at line {mark.line + 1}" if mark is not None else ""
+            raise ConfigError(f"{source}: not valid YAML{where}") from None
+        if data is not None and not isinstance(data, Mapping):
+            raise ConfigError(f"{source}: expected a mapping of config sections, got {type(data).__name__}")
+        return cls.from_dict(data, source)
+
+    @classmethod
+    def from_json(cls, text: str, source: str = "generator_config") -> GenerationConfig:
+        """Rebuild a config from :meth:`to_json` (e.g. a store's ``generator_config``)."""
+        return cls.from_dict(json.loads(text), source)
+
+    # ------------------------------------------------------------------ checks
+    def validate(self, source: str = "config") -> None:
+        """Check every value; raise :class:`ConfigError` at the first problem.
+
+        Args:
+            source: Where the config came from, for the message (a file name).
+        """
+
+        def fail(key: str, value: Any, reason: str) -> typing.NoReturn:
+            raise ConfigError(f"{source}: {key} = {_show(value)}: {reason}")
+
+        grid = self.grid
+        _positive(fail, "grid.domain_length", grid.domain_length)
+        _int_at_least(fail, "grid.n_points", grid.n_points, 8)
+        _int_at_least(fail, "grid.saved_points", grid.saved_points, 3)
+        if grid.saved_points > grid.n_points:
+            fail("grid.saved_points", grid.saved_points, f"more than grid.n_points = {grid.n_points}")
+        _positive(fail, "grid.dt_out", grid.dt_out)
+        _int_at_least(fail, "grid.n_steps_out", grid.n_steps_out, 2)
+        if not (isinstance(self.depth, (int, float)) and not isinstance(self.depth, bool)) or math.isnan(self.depth) or self.depth <= 0:
+            fail("depth", self.depth, "must be a positive number of metres (.inf for deep water)")
+
+        spectrum = self.spectrum
+        _positive(fail, "spectrum.gamma", spectrum.gamma)
+        _positive(fail, "spectrum.sigma_a", spectrum.sigma_a)
+        _positive(fail, "spectrum.sigma_b", spectrum.sigma_b)
+
+        states = self.sea_states
+        if not states.peak_wavelengths:
+            fail("sea_states.peak_wavelengths", list(states.peak_wavelengths), "needs at least one value")
+        if not states.steepnesses:
+            fail("sea_states.steepnesses", list(states.steepnesses), "needs at least one value")
+        for key, values in (("sea_states.peak_wavelengths", states.peak_wavelengths), ("sea_states.steepnesses", states.steepnesses)):
+            if len(set(values)) != len(values):
+                fail(key, list(values), "values repeat")
+        shortest = MIN_POINTS_PER_WAVELENGTH * grid.dx
+        for wavelength in states.peak_wavelengths:
+            _positive(fail, "sea_states.peak_wavelengths", wavelength)
+            if wavelength < shortest:
+                fail(
+                    "sea_states.peak_wavelengths",
+                    wavelength,
+                    f"not resolved by the grid: fewer than {MIN_POINTS_PER_WAVELENGTH:g} points per wavelength "
+                    f"(dx = {grid.dx:g} m, need Lp >= {shortest:g} m)",
+                )
+            if wavelength > grid.domain_length:
+                fail("sea_states.peak_wavelengths", wavelength, f"longer than the domain (grid.domain_length = {grid.domain_length:g} m)")
+        for steepness in states.steepnesses:
+            if not _is_number(steepness) or not 0 < steepness <= MAX_STEEPNESS:
+                fail("sea_states.steepnesses", steepness, f"must lie in (0, {MAX_STEEPNESS}]")
+        _int_at_least(fail, "sea_states.samples_per_combination", states.samples_per_combination, 1)
+        _int_at_least(fail, "sea_states.base_seed", states.base_seed, 0)
+
+        physics = self.physics
+        _int_at_least(fail, "physics.order", physics.order, 1)
+        if physics.truncation not in TRUNCATIONS:
+            fail("physics.truncation", physics.truncation, f"expected one of {', '.join(TRUNCATIONS)}")
+        _non_negative(fail, "physics.relaxation_periods", physics.relaxation_periods)
+        _non_negative(fail, "physics.ramp_periods", physics.ramp_periods)
+        if physics.dt is not None:
+            _positive(fail, "physics.dt", physics.dt)
+            if not _is_multiple(grid.dt_out, physics.dt):
+                fail("grid.dt_out", grid.dt_out, f"not a multiple of the HOSM step physics.dt = {physics.dt:g} s")
+
+        sensors = self.sensors
+        if sensors.buoy_positions is None:
+            _int_at_least(fail, "sensors.n_buoys", sensors.n_buoys, 1)
+            try:
+                buoy_indices(grid.saved_points, sensors.n_buoys)
+            except PhysicsInputError:
+                fail("sensors.n_buoys", sensors.n_buoys, f"more buoys than points in the central region of {grid.saved_points} saved points")
+        else:
+            if not sensors.buoy_positions:
+                fail("sensors.buoy_positions", [], "needs at least one position (or null for the default layout)")
+            for position in sensors.buoy_positions:
+                if not _is_number(position) or not 0 <= position <= (grid.saved_points - 1) * grid.dx:
+                    fail("sensors.buoy_positions", position, f"outside the saved window [0, {(grid.saved_points - 1) * grid.dx:g}] m")
+            snapped = self.buoy_grid_indices()
+            if any(b <= a for a, b in zip(snapped, snapped[1:])):
+                fail("sensors.buoy_positions", list(sensors.buoy_positions), f"must be increasing and on distinct grid points (dx = {grid.dx:g} m)")
+        radar = sensors.radar
+        if not isinstance(radar.enabled, bool):
+            fail("sensors.radar.enabled", radar.enabled, "expected true or false")
+        _positive(fail, "sensors.radar.antenna_height", radar.antenna_height)
+        highest_hs = max(2 * e / (2 * math.pi / lp) for lp in states.peak_wavelengths for e in states.steepnesses)
+        if radar.enabled and radar.antenna_height <= ANTENNA_CLEARANCE_HS * highest_hs:
+            fail(
+                "sensors.radar.antenna_height",
+                radar.antenna_height,
+                f"not above {ANTENNA_CLEARANCE_HS:g} Hs = {ANTENNA_CLEARANCE_HS * highest_hs:.3g} m of the highest sea state",
+            )
+        for key in ("c1", "c2"):
+            value = getattr(radar, key)
+            if not _is_number(value) or not math.isfinite(value):
+                fail(f"sensors.radar.{key}", value, "must be a finite number")
+        _positive(fail, "sensors.radar.interval", radar.interval)
+        try:
+            snapshot_stride(grid.dt_out, radar.interval)  # the radar's own rule
+        except PhysicsInputError:
+            fail("sensors.radar.interval", radar.interval, f"not a multiple of the output step grid.dt_out = {grid.dt_out:g} s")
+        _non_negative(fail, "sensors.radar.noise_std", radar.noise_std)
+
+        split = self.split
+        for key in ("train", "val", "test"):
+            _non_negative(fail, f"split.{key}", getattr(split, key))
+        total = split.train + split.val + split.test
+        if abs(total - 1.0) > 1e-9:
+            fail("split", {"train": split.train, "val": split.val, "test": split.test}, f"fractions sum to {total:g}, not 1")
+        _int_at_least(fail, "split.seed", split.seed, 0)
+
+        _int_at_least(fail, "batch_size", self.batch_size, 1)
+        if self.dtype not in DTYPES:
+            fail("dtype", self.dtype, f"expected one of {', '.join(DTYPES)}")
+        try:
+            torch.device(self.device)
+        except (RuntimeError, TypeError):
+            fail("device", self.device, "not a torch device (cpu, cuda, cuda:0, mps, ...)")
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _show(value: Any) -> str:
+    if isinstance(value, float):
+        return repr(round(value, 12))
+    return repr(value) if isinstance(value, str) else json.dumps(value) if isinstance(value, (list, dict)) else repr(value)
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _is_multiple(value: float, step: float) -> bool:
+    ratio = value / step
+    return round(ratio) >= 1 and abs(round(ratio) * step - value) <= 1e-9 * value
+
+
+def _positive(fail, key: str, value: Any) -> None:
+    if not _is_number(value) or not math.isfinite(value) or value <= 0:
+        fail(key, value, "must be a positive number")
+
+
+def _non_negative(fail, key: str, value: Any) -> None:
+    if not _is_number(value) or not math.isfinite(value) or value < 0:
+        fail(key, value, "must be a non-negative number")
+
+
+def _int_at_least(fail, key: str, value: Any, minimum: int) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        fail(key, value, f"must be an integer >= {minimum}")
+
+
+def _to_plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {key: _to_plain(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_to_plain(item) for item in value]
+    return value
+
+
+def _expand_values(value: Any, key: str, source: str) -> tuple[float, ...]:
+    """A list, a single number, or an inclusive ``{start, stop, step}`` range."""
+
+    def fail(reason: str) -> typing.NoReturn:
+        raise ConfigError(f"{source}: {key} = {_show(_to_plain(value))}: {reason}")
+
+    if isinstance(value, Mapping):
+        unknown = sorted(set(value) - {"start", "stop", "step"})
+        if unknown:
+            fail(f"unknown range key {unknown[0]!r} (expected start, stop, step)")
+        if set(value) != {"start", "stop", "step"}:
+            fail("a range needs start, stop and step")
+        start, stop, step = value["start"], value["stop"], value["step"]
+        if not all(_is_number(v) for v in (start, stop, step)) or step <= 0 or stop < start:
+            fail("a range needs numbers with step > 0 and stop >= start")
+        count = (stop - start) / step
+        if abs(count - round(count)) > 1e-6:
+            fail("(stop - start) is not a whole number of steps")
+        return tuple(round(start + i * step, 10) for i in range(round(count) + 1))
+    values = value if isinstance(value, (list, tuple)) else [value]
+    if not all(_is_number(v) for v in values):
+        fail("expected a number, a list of numbers or {start, stop, step}")
+    return tuple(float(v) for v in values)
+
+
+def _build(cls: type, data: Mapping[str, Any], source: str, prefix: str) -> Any:
+    """Instantiate the dataclass ``cls`` from a mapping, recursing into nested sections."""
+    if not isinstance(data, Mapping):
+        raise ConfigError(f"{source}: {prefix.rstrip('.') or 'config'} must be a mapping, got {_show(data)}")
+    hints = typing.get_type_hints(cls)
+    names = [f.name for f in dataclasses.fields(cls)]
+    kwargs: dict[str, Any] = {}
+    for key, value in data.items():
+        if key not in names:
+            close = difflib.get_close_matches(str(key), names, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else f" (expected one of {', '.join(names)})"
+            raise ConfigError(f"{source}: unknown key {prefix + str(key)!r}{hint}")
+        hint = hints[key]
+        full_key = prefix + key
+        if dataclasses.is_dataclass(hint):
+            kwargs[key] = _build(hint, value if value is not None else {}, source, full_key + ".")
+        elif key in ("peak_wavelengths", "steepnesses"):
+            kwargs[key] = _expand_values(value, full_key, source)
+        elif key == "buoy_positions":
+            kwargs[key] = None if value is None else _expand_values(value, full_key, source)
+        else:
+            kwargs[key] = _convert_scalar(value, hint, full_key, source)
+    return cls(**kwargs)
+
+
+def _convert_scalar(value: Any, hint: Any, key: str, source: str) -> Any:
+    """Accept YAML scalars for int / float / str / bool / optional-float fields."""
+    optional = type(None) in typing.get_args(hint)
+    base = next((arg for arg in typing.get_args(hint) if arg is not type(None)), hint) if optional else hint
+    if value is None and optional:
+        return None
+    if base is float and _is_number(value):
+        return float(value)
+    if base is int and isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if base is int and isinstance(value, float) and value.is_integer():
+        return int(value)
+    if base is bool and isinstance(value, bool):
+        return value
+    if base is str and isinstance(value, str):
+        return value
+    expected = {float: "a number", int: "an integer", bool: "true or false", str: "a string"}.get(base, str(base))
+    raise ConfigError(f"{source}: {key} = {_show(value)}: expected {expected}{' or null' if optional else ''}")
