@@ -1,0 +1,254 @@
+"""The MLflow side of a study: one parent run, one nested child run per trial.
+
+The child runs are the training runs themselves, created by
+:func:`pinowave.training.runner.fit_from_config` under the parent's id (tag
+``mlflow.parentRunId``) and tagged with the study name and trial number. After each trial this
+module adds what only the study knows to the child (objective, Optuna state, failure reason),
+creates a small failed child for a trial that failed before its training run existed (so the
+paper's "-" rows show in MLflow too), and keeps the parent's view of the study current: the
+objective of every trial as a metric stepped by trial number, and the best trial's parameters,
+value and model URI as tags. When the study is complete, the best trial's parameters become
+params of the parent and its model is copied into the parent's artifacts (``best_model``).
+
+Only the client API is used (no fluent ``mlflow.start_run``), so nothing here depends on or
+disturbs the active run of the training code in the same process.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import tempfile
+import time
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+
+import optuna
+from mlflow.entities import Metric, Param, RunStatus, RunTag
+from mlflow.exceptions import MlflowException
+from mlflow.tracking import MlflowClient
+from optuna.trial import FrozenTrial, TrialState
+
+from pinowave.tracking.logger import flatten_config
+from pinowave.tuning.errors import TuningError
+from pinowave.tuning.liveness import FAILURE_KIND_ATTR, FAILURE_REASON_ATTR
+from pinowave.tuning.spec import StudySpec
+from pinowave.tuning.storage import redact
+
+log = logging.getLogger("pinowave.tuning")
+
+STUDY_TAG = "optuna.study_name"
+TRIAL_TAG = "optuna.trial_number"
+STATE_TAG = "optuna.trial_state"
+ROLE_TAG = "pinowave.role"  # "study" on the parent run
+MLFLOW_RUN_ATTR = "mlflow_run_id"  # trial user attr: the child run
+MODEL_ARTIFACT = "model"  # where fit_from_config logs the model of a run
+BEST_MODEL_ARTIFACT = "best_model"
+_RUN_STATUS = {
+    TrialState.COMPLETE: RunStatus.to_string(RunStatus.FINISHED),
+    TrialState.PRUNED: RunStatus.to_string(RunStatus.KILLED),
+    TrialState.FAIL: RunStatus.to_string(RunStatus.FAILED),
+}
+
+
+class TrackingError(TuningError):
+    """The MLflow tracking store cannot be reached or refuses a run."""
+
+
+class StudyRuns:
+    """Parent and child runs of one study in one MLflow experiment.
+
+    Args:
+        tracking_uri: MLflow tracking URI (the training config's, resolved).
+        experiment_name: the experiment of the training runs; the parent run joins it.
+    """
+
+    def __init__(self, tracking_uri: str, experiment_name: str) -> None:
+        self.tracking_uri = tracking_uri
+        self.experiment_name = experiment_name
+        self.client = MlflowClient(tracking_uri=tracking_uri)
+
+    def experiment_id(self) -> str:
+        """Id of the experiment, created if missing (by whichever worker comes first)."""
+        try:
+            experiment = self.client.get_experiment_by_name(self.experiment_name)
+            if experiment is not None:
+                return experiment.experiment_id
+            try:
+                return self.client.create_experiment(self.experiment_name)
+            except MlflowException:
+                experiment = self.client.get_experiment_by_name(self.experiment_name)
+                if experiment is None:
+                    raise
+                return experiment.experiment_id
+        except MlflowException as error:
+            raise TrackingError(
+                f"MLflow {self.tracking_uri}: cannot use experiment {self.experiment_name!r} "
+                f"({_first_line(error.message)})"
+            ) from None
+
+    # -- the parent run -------------------------------------------------------------------------
+
+    def create_parent(self, spec: StudySpec, storage: str) -> str:
+        """Create the parent run of a study; returns its id."""
+        run = self.client.create_run(
+            self.experiment_id(),
+            run_name=spec.study_name,
+            tags={
+                STUDY_TAG: spec.study_name,
+                ROLE_TAG: "study",
+                "optuna.storage": redact(storage),
+                "optuna.sampler": spec.sampler.name,
+                "optuna.direction": spec.objective.direction,
+            },
+        )
+        params = flatten_config({"study": spec.to_dict()})
+        self._log_batch(run.info.run_id, params=[Param(k, v[:6000]) for k, v in params.items()])
+        return run.info.run_id
+
+    def mark_running(self, parent_run_id: str) -> None:
+        """Reopen the parent run when a worker (re)starts on the study."""
+        self.client.update_run(parent_run_id, status=RunStatus.to_string(RunStatus.RUNNING))
+
+    def close_parent(self, parent_run_id: str, study: optuna.Study, complete: bool) -> None:
+        """Close the parent run: ``FINISHED`` once every trial is done, else ``KILLED``.
+
+        A complete study also gets its best trial's parameters as params and its model in the
+        parent's artifacts.
+        """
+        best = _best_trial(study)
+        if complete and best is not None:
+            self._log_best_params(parent_run_id, best)
+            self._copy_best_model(parent_run_id, best)
+        status = RunStatus.FINISHED if complete else RunStatus.KILLED
+        self.client.set_terminated(parent_run_id, RunStatus.to_string(status))
+
+    def log_artifacts(self, parent_run_id: str, paths: Iterable[Path], folder: str) -> None:
+        """Attach files (the report) to the parent run under ``folder``."""
+        for path in paths:
+            self.client.log_artifact(parent_run_id, str(path), artifact_path=folder)
+
+    # -- after each trial -----------------------------------------------------------------------
+
+    def record_trial(self, parent_run_id: str, study: optuna.Study, trial: FrozenTrial) -> None:
+        """Bring the trial's child run and the parent's summary up to date."""
+        child = trial.user_attrs.get(MLFLOW_RUN_ATTR) or self._find_child(
+            study.study_name, trial.number
+        )
+        tags = {STATE_TAG: trial.state.name}
+        if trial.state == TrialState.FAIL:
+            kind = trial.user_attrs.get(FAILURE_KIND_ATTR, "error")
+            tags["failure_reason"] = f"{kind}: {trial.user_attrs.get(FAILURE_REASON_ATTR, '')}"[
+                :5000
+            ]
+        if child is None:
+            child = self._create_child(parent_run_id, study.study_name, trial)
+        child_metrics, parent_metrics = [], []
+        if trial.value is not None:
+            child_metrics.append(Metric("objective", float(trial.value), _now_ms(), 0))
+            # On the parent, one point per trial: the objective against the trial number.
+            parent_metrics.append(Metric("objective", float(trial.value), _now_ms(), trial.number))
+        self._log_batch(child, metrics=child_metrics, tags=[RunTag(k, v) for k, v in tags.items()])
+        if trial.state in _RUN_STATUS:
+            self.client.set_terminated(child, _RUN_STATUS[trial.state])
+        self._log_batch(parent_run_id, metrics=parent_metrics)
+        self._tag_best(parent_run_id, study)
+
+    def _find_child(self, study_name: str, number: int) -> str | None:
+        query = f"tags.`{STUDY_TAG}` = '{study_name}' and tags.`{TRIAL_TAG}` = '{number}'"
+        found = self.client.search_runs([self.experiment_id()], filter_string=query, max_results=1)
+        return found[0].info.run_id if found else None
+
+    def _create_child(self, parent_run_id: str, study_name: str, trial: FrozenTrial) -> str:
+        run = self.client.create_run(
+            self.experiment_id(),
+            run_name=trial_run_name(study_name, trial.number),
+            tags={"mlflow.parentRunId": parent_run_id, **trial_tags(study_name, trial.number)},
+        )
+        params = {**trial.system_attrs.get("fixed_params", {}), **trial.params}
+        self._log_batch(run.info.run_id, params=[Param(k, str(v)) for k, v in params.items()])
+        return run.info.run_id
+
+    def _tag_best(self, parent_run_id: str, study: optuna.Study) -> None:
+        best = _best_trial(study)
+        if best is None:
+            return
+        tags = {"best.trial": str(best.number), "best.value": repr(best.value)}
+        tags.update({f"best.{k}": str(v) for k, v in best.params.items()})
+        child = best.user_attrs.get(MLFLOW_RUN_ATTR)
+        if child:
+            tags["best.run_id"] = child
+            tags["best.model_uri"] = f"runs:/{child}/{MODEL_ARTIFACT}"
+        self._log_batch(parent_run_id, tags=[RunTag(k, v) for k, v in tags.items()])
+
+    def _log_best_params(self, parent_run_id: str, best: FrozenTrial) -> None:
+        params = [Param(f"best.{k}", str(v)) for k, v in best.params.items()]
+        params.append(Param("best.trial", str(best.number)))
+        try:
+            self._log_batch(parent_run_id, params=params)
+        except MlflowException:
+            # Params cannot change; a study extended after completion keeps the first best's
+            # params and shows the current best in the best.* tags.
+            log.warning(
+                "parent run %s already has other best.* params; see its tags", parent_run_id
+            )
+        with tempfile.TemporaryDirectory() as folder:
+            path = Path(folder) / "best_trial.json"
+            summary = {
+                "number": best.number,
+                "value": best.value,
+                "params": best.params,
+                "user_attrs": best.user_attrs,
+            }
+            path.write_text(json.dumps(summary, indent=2, default=str))
+            self.client.log_artifact(parent_run_id, str(path))
+
+    def _copy_best_model(self, parent_run_id: str, best: FrozenTrial) -> None:
+        child = best.user_attrs.get(MLFLOW_RUN_ATTR)
+        if not child:
+            return
+        with tempfile.TemporaryDirectory() as folder:
+            try:
+                local = self.client.download_artifacts(child, MODEL_ARTIFACT, folder)
+            except (MlflowException, OSError):
+                log.warning("best trial %d has no logged model to copy", best.number)
+                return
+            self.client.log_artifacts(parent_run_id, local, artifact_path=BEST_MODEL_ARTIFACT)
+
+    def _log_batch(
+        self,
+        run_id: str,
+        *,
+        metrics: Sequence[Metric] = (),
+        params: Sequence[Param] = (),
+        tags: Sequence[RunTag] = (),
+    ) -> None:
+        if metrics or params or tags:
+            self.client.log_batch(
+                run_id, metrics=list(metrics), params=list(params), tags=list(tags)
+            )
+
+
+def trial_tags(study_name: str, number: int) -> dict[str, str]:
+    """Tags that identify a trial's child run."""
+    return {STUDY_TAG: study_name, TRIAL_TAG: str(number)}
+
+
+def trial_run_name(study_name: str, number: int) -> str:
+    return f"{study_name}-trial-{number:03d}"
+
+
+def _best_trial(study: optuna.Study) -> FrozenTrial | None:
+    try:
+        return study.best_trial
+    except ValueError:
+        return None
+
+
+def _now_ms() -> int:
+    return int(time.time() * 1000)
+
+
+def _first_line(text: str) -> str:
+    lines = str(text).strip().splitlines()
+    return lines[0] if lines else ""

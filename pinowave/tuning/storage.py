@@ -1,0 +1,145 @@
+"""Where studies live: an Optuna journal file by default, or any SQL database.
+
+* A plain path (``optuna-journal.log``) is an Optuna journal file
+  (:class:`optuna.storages.JournalStorage` on a
+  :class:`optuna.storages.journal.JournalFileBackend`). Its appends are guarded by a lock file,
+  so several processes on one machine (or on a shared file system) can share a study. The
+  default one sits next to the MLflow store, so that a study and its runs travel together.
+* A database URL (``sqlite:///optuna.db``, ``postgresql://user:pw@host/db``) is an
+  :class:`optuna.storages.RDBStorage`; a server database is what workers on several machines
+  should share.
+
+``optuna-dashboard <path-or-url>`` opens the same storage (a path to an existing non-SQLite
+file is read as a journal by the dashboard).
+"""
+
+from __future__ import annotations
+
+import re
+import time
+from pathlib import Path
+from urllib.parse import unquote, urlsplit
+
+import optuna
+
+from pinowave.tuning.errors import StorageError
+
+DEFAULT_JOURNAL_NAME = "optuna-journal.log"
+_SQLITE_HEADER = b"SQLite format 3\x00"
+# A missing database server should fail in seconds, not after the driver's default (forever).
+_CONNECT_TIMEOUT_S = 10
+# SQLite serialises writers; a waiting worker should wait, not fail with "database is locked".
+_SQLITE_BUSY_TIMEOUT_S = 60
+_CREATE_ATTEMPTS = 5
+
+
+def is_database_url(storage: str) -> bool:
+    """Whether ``storage`` is a SQLAlchemy database URL (otherwise it is a journal file path)."""
+    return re.match(r"^[A-Za-z][A-Za-z0-9+.-]*://", storage) is not None
+
+
+def redact(storage: str) -> str:
+    """The storage URL with its password replaced by ``***``, fit for logs and MLflow tags."""
+    if not is_database_url(storage):
+        return storage
+    return re.sub(r"^([^:/]+://[^:/@]*:)[^@]*@", r"\1***@", storage)
+
+
+def default_storage(tracking_uri: str, cwd: Path | None = None) -> str:
+    """The default study storage: a journal file next to the MLflow store.
+
+    ``sqlite:///runs/mlflow.db`` gives ``runs/optuna-journal.log``; a file store
+    (``mlruns`` or ``file:///.../mlruns``) gives a file beside that folder; a remote tracking
+    server gives one in the working directory (workers on other machines then need a shared
+    ``--storage``).
+    """
+    cwd = Path.cwd() if cwd is None else cwd
+    if tracking_uri.startswith("sqlite:///"):
+        database = Path(unquote(tracking_uri[len("sqlite:///") :]))
+        folder = database.parent if str(database) not in {"", ":memory:"} else Path(".")
+    elif tracking_uri.startswith("file:"):
+        folder = Path(unquote(urlsplit(tracking_uri).path)).parent
+    elif not is_database_url(tracking_uri):
+        folder = Path(tracking_uri).parent
+    else:
+        folder = Path(".")
+    if not folder.is_absolute():
+        folder = cwd / folder
+    return str(folder / DEFAULT_JOURNAL_NAME)
+
+
+def open_storage(storage: str) -> optuna.storages.BaseStorage:
+    """Open (and create if needed) a study storage.
+
+    Args:
+        storage: a journal file path or a database URL.
+
+    Returns:
+        The storage object that :func:`optuna.create_study` and :func:`optuna.load_study`
+        use as is (an RDB storage comes wrapped in Optuna's usual cache).
+
+    Raises:
+        StorageError: the file cannot be written or the database cannot be reached.
+    """
+    if is_database_url(storage):
+        return _open_database(storage)
+    return _open_journal(Path(storage))
+
+
+def _open_journal(path: Path) -> optuna.storages.JournalStorage:
+    if path.is_dir():
+        raise StorageError(f"storage {path}: is a directory, expected a journal file path")
+    if not path.parent.is_dir():
+        raise StorageError(f"storage {path}: directory {path.parent} does not exist")
+    if path.is_file():
+        with path.open("rb") as handle:
+            if handle.read(len(_SQLITE_HEADER)) == _SQLITE_HEADER:
+                raise StorageError(
+                    f"storage {path}: is an SQLite database; pass it as sqlite:///{path}"
+                )
+    try:
+        backend = optuna.storages.journal.JournalFileBackend(str(path))
+        return optuna.storages.JournalStorage(backend)
+    except OSError as error:
+        raise StorageError(f"storage {path}: cannot open journal file ({error.strerror})") from None
+    except ValueError as error:
+        # A journal that is not valid JSON lines fails while Optuna replays it.
+        raise StorageError(f"storage {path}: not an Optuna journal file ({error})") from None
+
+
+def _open_database(url: str) -> optuna.storages.BaseStorage:
+    import sqlalchemy.exc
+
+    dialect = url.split("://", 1)[0].split("+", 1)[0].lower()
+    connect_args: dict[str, object] = {}
+    if dialect == "sqlite":
+        connect_args["timeout"] = _SQLITE_BUSY_TIMEOUT_S
+        database = url[len("sqlite:///") :] if url.startswith("sqlite:///") else ""
+        if database and database != ":memory:" and not Path(database).parent.is_dir():
+            raise StorageError(f"storage {url}: directory {Path(database).parent} does not exist")
+    elif dialect in {"postgresql", "mysql"}:
+        connect_args["connect_timeout"] = _CONNECT_TIMEOUT_S
+    for attempt in range(_CREATE_ATTEMPTS):
+        try:
+            rdb = optuna.storages.RDBStorage(url, engine_kwargs={"connect_args": connect_args})
+            break
+        except sqlalchemy.exc.OperationalError as error:
+            # Two workers opening a new database at once both create its tables; the slower
+            # one finds them already there and only needs to open it again.
+            if "already exists" not in str(error) or attempt == _CREATE_ATTEMPTS - 1:
+                raise StorageError(
+                    f"storage {redact(url)}: cannot connect ({_reason(error)})"
+                ) from None
+            time.sleep(0.5)
+        except (sqlalchemy.exc.SQLAlchemyError, ImportError, ValueError) as error:
+            raise StorageError(
+                f"storage {redact(url)}: cannot connect ({_reason(error)})"
+            ) from None
+    # The same wrapping optuna.create_study applies to an RDBStorage, done once here so that the
+    # study and the worker's own queue and liveness queries share one cache.
+    return optuna.storages.get_storage(rdb)
+
+
+def _reason(error: BaseException) -> str:
+    text = str(error).strip()
+    return text.splitlines()[0] if text else type(error).__name__

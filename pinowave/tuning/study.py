@@ -1,0 +1,225 @@
+"""Creating, joining and querying one Optuna study shared by any number of workers.
+
+The first worker to call :func:`open_study` creates the study (Optuna's ``create_study`` is
+atomic: a second creator gets :class:`~optuna.exceptions.DuplicatedStudyError` and joins
+instead). The creator alone then sets the study up, and marks it done:
+
+1. stores the study file's description (``pinowave_spec``), so that a later run with a changed
+   search space is refused instead of mixing two studies;
+2. runs ``on_create`` (the MLflow parent run, whose id goes into the study's user attrs);
+3. queues every grid point as a ``WAITING`` trial (grid studies) or the study file's
+   ``enqueue`` list.
+
+A grid study never samples: workers only take queued points, and Optuna's queue hands each
+``WAITING`` trial to exactly one worker, so every grid point is trained exactly once however
+many workers share the study. (Optuna's :class:`~optuna.samplers.GridSampler` picks points at
+random among the unfinished ones and can give one point to two workers near the end of a
+distributed grid; see its documentation.)
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import optuna
+from optuna.exceptions import DuplicatedStudyError, UpdateFinishedTrialError
+from optuna.trial import FrozenTrial, TrialState
+
+from pinowave.tuning.errors import StorageError, StudyFileError
+from pinowave.tuning.liveness import FAILURE_KIND_ATTR, RETRY_HISTORY_ATTR, RETRY_OF_ATTR
+from pinowave.tuning.spec import PRUNERS, SAMPLERS, StudySpec
+
+SPEC_ATTR = "pinowave_spec"  # study user attr: StudySpec.to_dict() of the creating study file
+PARENT_RUN_ATTR = "mlflow_parent_run_id"  # study user attr: the MLflow run of the whole study
+SETUP_ATTR = "pinowave_setup_complete"  # study user attr: True once the creator is done
+# How long a joining worker waits for the creator to finish the setup before doing it itself
+# (the creator only writes a few records, so only a dead creator takes this long).
+SETUP_WAIT_S = 60.0
+# The parts of a study file that must not change while a study runs (the budget may).
+_IDENTITY_KEYS = ("search_space", "overrides", "objective", "sampler")
+
+
+def build_sampler(spec: StudySpec) -> optuna.samplers.BaseSampler:
+    """The sampler of an open search; grid studies draw nothing, so a random sampler stands in."""
+    if spec.sampler.is_grid:
+        return optuna.samplers.RandomSampler(seed=0)
+    return SAMPLERS[spec.sampler.name](**spec.sampler.options)
+
+
+def build_pruner(spec: StudySpec) -> optuna.pruners.BasePruner:
+    """The pruner, or :class:`~optuna.pruners.NopPruner` (curves still reported) when off."""
+    if not spec.pruning.enabled:
+        return optuna.pruners.NopPruner()
+    return PRUNERS[spec.pruning.pruner](**spec.pruning.options)
+
+
+def open_study(
+    spec: StudySpec,
+    storage: optuna.storages.BaseStorage,
+    on_create: Callable[[optuna.Study], None] = lambda study: None,
+) -> optuna.Study:
+    """Create the study of ``spec`` in ``storage`` or join it if it exists.
+
+    Args:
+        spec: the study file.
+        storage: from :func:`pinowave.tuning.storage.open_storage`.
+        on_create: called once, by the creating process only, before any trial is queued.
+
+    Raises:
+        StudyFileError: the stored study was created from a different search space, objective
+            or sampler.
+    """
+    direction = spec.objective.direction
+    sampler, pruner = build_sampler(spec), build_pruner(spec)
+    try:
+        study = optuna.create_study(
+            storage=storage,
+            study_name=spec.study_name,
+            direction=direction,
+            sampler=sampler,
+            pruner=pruner,
+        )
+    except DuplicatedStudyError:
+        study = optuna.load_study(
+            study_name=spec.study_name, storage=storage, sampler=sampler, pruner=pruner
+        )
+        _wait_for_setup(study)
+        _check_same_study(spec, study)
+        if not study.user_attrs.get(SETUP_ATTR):
+            _set_up(spec, study, on_create)  # the creator died half-way; finish its work
+        return study
+    _set_up(spec, study, on_create)
+    return study
+
+
+def _set_up(
+    spec: StudySpec, study: optuna.Study, on_create: Callable[[optuna.Study], None]
+) -> None:
+    # Each step is idempotent, so a joiner may redo what a dead creator left unfinished.
+    if SPEC_ATTR not in study.user_attrs:
+        study.set_user_attr(SPEC_ATTR, spec.to_dict())
+    if PARENT_RUN_ATTR not in study.user_attrs:
+        on_create(study)
+    points = spec.grid_points() if spec.sampler.is_grid else list(spec.enqueue)
+    for params in points:
+        study.enqueue_trial(dict(params), skip_if_exists=True)
+    study.set_user_attr(SETUP_ATTR, True)
+
+
+def _wait_for_setup(study: optuna.Study) -> None:
+    deadline = time.monotonic() + SETUP_WAIT_S
+    while not study.user_attrs.get(SETUP_ATTR) and time.monotonic() < deadline:
+        time.sleep(0.5)
+
+
+def _check_same_study(spec: StudySpec, study: optuna.Study) -> None:
+    stored = study.user_attrs.get(SPEC_ATTR)
+    if stored is None:
+        return
+    if study.direction.name.lower() != spec.objective.direction:
+        raise StudyFileError(
+            f"{spec.path}: study {spec.study_name!r} already exists with direction "
+            f"{study.direction.name.lower()}; pick another study_name or --study-name"
+        )
+    current = spec.to_dict()
+    for key in _IDENTITY_KEYS:
+        if stored.get(key) != current[key]:
+            raise StudyFileError(
+                f"{spec.path}: study {spec.study_name!r} already exists with a different {key} "
+                f"({stored.get(key)} instead of {current[key]}); pick another --study-name"
+            )
+
+
+def load_existing_study(
+    study_name: str, storage: optuna.storages.BaseStorage, where: str
+) -> optuna.Study:
+    """Load a study for reading (the report), with a one-line error if it is not there."""
+    try:
+        return optuna.load_study(study_name=study_name, storage=storage)
+    except KeyError:
+        names = sorted(s.study_name for s in optuna.get_all_study_summaries(storage))
+        known = f" (it holds: {', '.join(names)})" if names else " (it holds no study)"
+        raise StorageError(f"storage {where}: no study named {study_name!r}{known}") from None
+
+
+def study_id(study: optuna.Study, storage: optuna.storages.BaseStorage) -> int:
+    return storage.get_study_id_from_name(study.study_name)
+
+
+def superseded_numbers(trials: list[FrozenTrial]) -> set[int]:
+    """Numbers of the interrupted trials that were queued again (their rerun replaces them)."""
+    numbers = {t.user_attrs[RETRY_OF_ATTR] for t in trials if RETRY_OF_ATTR in t.user_attrs}
+    for trial in trials:
+        if trial.user_attrs.get(FAILURE_KIND_ATTR) == "interrupted" and not (
+            trial.params or trial.system_attrs.get("fixed_params")
+        ):
+            numbers.add(trial.number)  # cut off before it had parameters: nothing to show
+    return numbers
+
+
+def final_trials(trials: list[FrozenTrial]) -> list[FrozenTrial]:
+    """The trials that stand for the study's results: every attempt except superseded ones."""
+    superseded = superseded_numbers(trials)
+    return [t for t in trials if t.number not in superseded]
+
+
+def started_count(trials: list[FrozenTrial]) -> int:
+    """Trials that count against the budget: started or finished, not superseded."""
+    return sum(t.state != TrialState.WAITING for t in final_trials(trials))
+
+
+def claim_next_trial(
+    study: optuna.Study, storage: optuna.storages.BaseStorage, spec: StudySpec
+) -> optuna.Trial | None:
+    """Take the next trial for this worker, or ``None`` when there is nothing to run now.
+
+    Queued trials (grid points, reruns, ``enqueue``) come first, lowest number first. An open
+    search then asks its sampler for a new trial while the budget lasts; a grid study never
+    does. Several workers may race for the last budget slots of an open search, so its trial
+    count may exceed ``n_trials`` by at most the number of workers minus one.
+    """
+    trials = storage.get_all_trials(study_id(study, storage), deepcopy=False)
+    budget = spec.trial_budget
+    if budget is not None and started_count(trials) >= budget:
+        return None
+    for waiting in (t for t in trials if t.state == TrialState.WAITING):
+        try:
+            # The storage lets exactly one caller move a WAITING trial to RUNNING.
+            if storage.set_trial_state_values(waiting._trial_id, TrialState.RUNNING):
+                return optuna.Trial(study, waiting._trial_id)
+        except UpdateFinishedTrialError:
+            continue
+    if spec.sampler.is_grid:
+        return None
+    return study.ask()
+
+
+def has_pending_work(study: optuna.Study, storage: optuna.storages.BaseStorage) -> bool:
+    """Whether some trial of the study is running or queued."""
+    states = (TrialState.RUNNING, TrialState.WAITING)
+    return bool(storage.get_all_trials(study_id(study, storage), deepcopy=False, states=states))
+
+
+def retry_failed_trials(study: optuna.Study, storage: optuna.storages.BaseStorage) -> list[int]:
+    """Queue a rerun of every failed trial (after a fix, or on a machine with more memory).
+
+    Returns:
+        The numbers of the failed trials that were queued again.
+    """
+    requeued = []
+    for trial in final_trials(storage.get_all_trials(study_id(study, storage))):
+        params = {**trial.system_attrs.get("fixed_params", {}), **trial.params}
+        if trial.state == TrialState.FAIL and params:
+            history = [*trial.user_attrs.get(RETRY_HISTORY_ATTR, []), trial.number]
+            study.enqueue_trial(
+                params, user_attrs={RETRY_OF_ATTR: trial.number, RETRY_HISTORY_ATTR: history}
+            )
+            requeued.append(trial.number)
+    return requeued
+
+
+def stored_spec(study: optuna.Study) -> Mapping[str, Any]:
+    """The study file description stored at creation (empty for foreign studies)."""
+    return study.user_attrs.get(SPEC_ATTR, {})

@@ -1,0 +1,191 @@
+"""The worker: the loop that takes trials of a shared study one after the other and runs them.
+
+Any number of workers, on one machine (``pinowave sweep --workers N``) or on several (the same
+``pinowave sweep`` command with the same ``--storage`` and study name in another shell), work on
+one study. Each worker, until the budget or ``--timeout`` is spent:
+
+1. reaps the trials of dead workers (:mod:`pinowave.tuning.liveness`), re-queueing them;
+2. claims the next trial (:func:`pinowave.tuning.study.claim_next_trial`);
+3. runs it under a heartbeat and records its outcome (value, results, or failure and reason);
+4. if nothing can be claimed while others still run trials, waits and looks again, so that it
+   can rerun a trial whose worker dies; it stops when no trial runs and none is queued.
+
+``python -m pinowave.tuning.worker`` is the entry point of the processes that ``--workers``
+starts; it takes the same options as ``pinowave sweep`` (see :mod:`pinowave.tuning.cli`).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import optuna
+from optuna.exceptions import UpdateFinishedTrialError
+from optuna.trial import TrialState
+
+from pinowave.tuning.liveness import (
+    FAILURE_KIND_ATTR,
+    FAILURE_REASON_ATTR,
+    Heartbeat,
+    WorkerIdentity,
+    claim,
+    fail_and_requeue,
+    reap_dead_trials,
+)
+from pinowave.tuning.objective import Objective, TrialContext, TrialFailure, TrialResult
+from pinowave.tuning.spec import StudySpec
+from pinowave.tuning.study import claim_next_trial, has_pending_work
+
+log = logging.getLogger("pinowave.tuning")
+
+# Called after each trial is told, with the study and the frozen trial (MLflow bookkeeping).
+TrialHook = Callable[[optuna.Study, optuna.trial.FrozenTrial, TrialResult | None], None]
+
+
+@dataclass
+class WorkerSummary:
+    """What one worker did."""
+
+    trials: list[int] = field(default_factory=list)
+    states: dict[int, str] = field(default_factory=dict)
+
+
+class UnexpectedTrialError(RuntimeError):
+    """A trial raised something that is neither a known failure nor an interruption."""
+
+
+def run_worker(
+    study: optuna.Study,
+    storage: optuna.storages.BaseStorage,
+    spec: StudySpec,
+    objective: Objective,
+    *,
+    parent_run_id: str | None = None,
+    after_trial: TrialHook | None = None,
+    timeout: float | None = None,
+    identity: WorkerIdentity | None = None,
+) -> WorkerSummary:
+    """Run trials of ``study`` until the budget is spent, the queue is empty or time is up.
+
+    Args:
+        study: the study, from :func:`pinowave.tuning.study.open_study`.
+        storage: its storage (the same object).
+        spec: the study file.
+        objective: trains one trial (:func:`pinowave.tuning.training.train_trial`).
+        parent_run_id: MLflow parent run, handed to the objective.
+        after_trial: called after each trial has been recorded.
+        timeout: seconds after which no new trial is started (``spec.timeout`` if ``None``).
+        identity: this process (tests may pass another).
+
+    Raises:
+        UnexpectedTrialError: a trial failed for an unknown reason; it is recorded as failed,
+            and this worker stops (rerun with ``--retry-failed`` after fixing the cause).
+        KeyboardInterrupt: Ctrl-C or SIGTERM; the running trial is queued again first.
+    """
+    identity = identity or WorkerIdentity.current()
+    timeout = spec.timeout if timeout is None else timeout
+    deadline = None if timeout is None else time.monotonic() + timeout
+    summary = WorkerSummary()
+    while deadline is None or time.monotonic() < deadline:
+        reaped = reap_dead_trials(study, storage, identity, spec.resilience)
+        if reaped:
+            log.warning("trials %s had lost their worker; queued again", reaped)
+        trial = claim_next_trial(study, storage, spec)
+        if trial is None:
+            if not has_pending_work(study, storage):
+                break
+            # Others still train; stay to rerun their trial should their worker die.
+            time.sleep(spec.resilience.heartbeat_interval)
+            continue
+        state = run_trial(
+            study, storage, spec, trial, objective, identity, parent_run_id, after_trial
+        )
+        summary.trials.append(trial.number)
+        summary.states[trial.number] = state.name
+    return summary
+
+
+def run_trial(
+    study: optuna.Study,
+    storage: optuna.storages.BaseStorage,
+    spec: StudySpec,
+    trial: optuna.Trial,
+    objective: Objective,
+    identity: WorkerIdentity,
+    parent_run_id: str | None = None,
+    after_trial: TrialHook | None = None,
+) -> TrialState:
+    """Run one claimed trial and record its outcome; returns the state it was told."""
+    claim(storage, trial._trial_id, identity)
+    params = spec.suggest(trial)
+    log.info(
+        "trial %d: %s", trial.number, " ".join(spec.trial_overrides(params)[len(spec.overrides) :])
+    )
+    context = TrialContext(spec=spec, params=params, parent_run_id=parent_run_id)
+    result: TrialResult | None = None
+    unexpected: str | None = None
+    try:
+        with Heartbeat(storage, trial._trial_id, spec.resilience.heartbeat_interval):
+            result = objective(trial, context)
+    except optuna.TrialPruned as pruned:
+        state = _tell(study, trial, TrialState.PRUNED, attrs={"pruned": str(pruned)})
+    except TrialFailure as failure:
+        attrs = {
+            **failure.attrs,
+            FAILURE_KIND_ATTR: failure.kind,
+            FAILURE_REASON_ATTR: failure.reason,
+        }
+        log.warning("trial %d failed (%s): %s", trial.number, failure.kind, failure.reason)
+        state = _tell(study, trial, TrialState.FAIL, attrs=attrs)
+    except (KeyboardInterrupt, SystemExit):
+        # Lightning turns Ctrl-C during fit into SystemExit(1); either way, the trial was cut
+        # off by the user, not by its configuration: queue it again and stop this worker.
+        fail_and_requeue(
+            study, storage, storage.get_trial(trial._trial_id), "stopped by the user", None
+        )
+        raise KeyboardInterrupt from None
+    except Exception as error:  # noqa: BLE001 - recorded, then re-raised below
+        reason = f"{type(error).__name__}: {_first_line(str(error))}"
+        log.error("trial %d raised an unexpected error:\n%s", trial.number, traceback.format_exc())
+        attrs = {FAILURE_KIND_ATTR: "error", FAILURE_REASON_ATTR: reason}
+        state = _tell(study, trial, TrialState.FAIL, attrs=attrs)
+        unexpected = reason
+    else:
+        state = _tell(
+            study, trial, TrialState.COMPLETE, attrs=dict(result.attrs), value=result.value
+        )
+    if after_trial is not None:
+        after_trial(study, storage.get_trial(trial._trial_id), result)
+    if unexpected is not None:
+        raise UnexpectedTrialError(f"trial {trial.number} failed: {unexpected}")
+    return state
+
+
+def _tell(
+    study: optuna.Study,
+    trial: optuna.Trial,
+    state: TrialState,
+    attrs: dict[str, Any],
+    value: float | None = None,
+) -> TrialState:
+    try:
+        for key, item in attrs.items():
+            trial.set_user_attr(key, item)
+        told = study.tell(trial, value, state=state, skip_if_finished=True)
+    except UpdateFinishedTrialError:
+        told = None
+    if told is None or told.state != state:
+        # Our heartbeat stalled for longer than the grace period and another worker declared
+        # this trial dead (and queued it again); the rerun's result will stand.
+        log.warning("trial %d had been declared dead meanwhile; result discarded", trial.number)
+        return TrialState.FAIL
+    return state
+
+
+def _first_line(text: str) -> str:
+    lines = text.strip().splitlines()
+    return lines[0] if lines else ""
