@@ -1,0 +1,259 @@
+"""The physics-informed neural operator of the paper (Sec. II.C.2, Fig. 2, Tables A1/A2).
+
+Sparse measurements are lifted to the full space-time grid by a linear layer ``I`` along the
+sparse axis, to ``width`` channels by ``P``, zero-padded at the end of both axes, processed by
+``layers`` Fourier layers and projected back to one channel by ``Q``.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from pinowave.models.errors import PINOError, require_int
+from pinowave.models.spectral import FourierLayer
+
+__all__ = ["CASES", "PINO", "count_weights"]
+
+CASES = ("buoy", "radar")
+"""Measurement cases: ``"buoy"`` (paper case A, sparse in x) and ``"radar"`` (case B, sparse in t)."""
+
+PROJECTION_WIDTHS = (128, 32)
+"""Hidden widths of the projection ``Q`` (authors' code: ``w -> 128 -> 32 -> 1``)."""
+
+LINEAR_BIAS_INIT = 1e-4
+"""Constant the authors give every ``nn.Linear`` bias at initialisation."""
+
+
+def count_weights(model: nn.Module) -> int:
+    """Number of trainable weights of ``model``, each complex parameter counting twice.
+
+    This is the ``#weights`` column of paper Tables A1/A2 (real and imaginary parts are
+    separate weights). Works on models built on the ``meta`` device.
+
+    Parameters
+    ----------
+    model : torch.nn.Module
+        Any module.
+
+    Returns
+    -------
+    int
+        Sum over parameters with ``requires_grad`` of ``numel`` (times 2 for complex dtypes).
+    """
+    return sum(
+        parameter.numel() * (2 if parameter.is_complex() else 1)
+        for parameter in model.parameters()
+        if parameter.requires_grad
+    )
+
+
+class PINO(nn.Module):
+    """Physics-informed neural operator from sparse wave measurements to ``eta(x, t)``.
+
+    The architecture of paper Fig. 2 as in the authors' code; its weight count is
+    ``n_I (n_sensors + 1) + 2 w + layers (4 w^2 m^2 + w^2 + w) + 128 w + 4289`` with
+    ``n_I = nx`` (buoy) or ``nt`` (radar), every entry of paper Tables A1/A2.
+
+    Parameters
+    ----------
+    case : {"buoy", "radar"}
+        ``"buoy"`` (paper case A): input ``(batch, n_sensors, nt)``, buoy time series; ``I`` is
+        ``Linear(n_sensors -> nx)`` along the buoy axis. ``"radar"`` (case B): input
+        ``(batch, nx, n_sensors)``, radar snapshots; ``I`` is ``Linear(n_sensors -> nt)``
+        along time.
+    n_sensors : int
+        Number of buoys (``"buoy"``, paper: 5) or radar snapshots (``"radar"``, paper: 50).
+    nx, nt : int
+        Output grid: points in space and time (paper: 500 x 500).
+    layers : int
+        Number of Fourier layers ``n_F``.
+    modes : int
+        Fourier modes ``n_m`` kept per layer: x-modes ``[:modes]`` and ``[-modes:]``, t-modes
+        ``[:modes]``. Needs ``2 * modes <= nx + padding`` and ``modes <= (nt + padding)//2 + 1``.
+    width : int
+        Number of latent channels ``n_w``.
+    padding : int
+        Zeros appended at the end of both axes before the Fourier layers (paper: 12, so that
+        500 -> 512); removed before ``Q``.
+    device, dtype
+        Factory arguments of the parameters, as for ``torch.nn.Linear``; ``device="meta"``
+        builds the model without memory (e.g. to count the weights of large configurations).
+
+    Attributes
+    ----------
+    lift_sensors : torch.nn.Linear
+        ``I``.
+    lift_channels : torch.nn.Linear
+        ``P``: ``Linear(1 -> width)``, no grid coordinates appended.
+    fourier_layers : torch.nn.ModuleList
+        ``layers`` instances of ``FourierLayer``, GELU after each, the last included.
+    project : torch.nn.Sequential
+        ``Q``: ``Linear(width -> 128) -> Linear(128 -> 32) -> Linear(32 -> 1)``, no activation in
+        between, so ``forward`` applies it as the single affine map it equals (its factors
+        multiplied first): identical up to rounding, and the gradients still reach each factor.
+
+    Raises
+    ------
+    PINOError
+        For an unknown case, a size that is not a positive integer (``padding`` may be 0), or
+        modes that the padded grid cannot hold.
+
+    Examples
+    --------
+    >>> model = PINO("buoy", n_sensors=5, nx=64, nt=48, layers=2, modes=8, width=4, padding=4)
+    >>> model(torch.randn(2, 5, 48)).shape
+    torch.Size([2, 64, 48])
+    """
+
+    def __init__(
+        self,
+        case: Literal["buoy", "radar"] = "buoy",
+        n_sensors: int = 5,
+        nx: int = 500,
+        nt: int = 500,
+        layers: int = 3,
+        modes: int = 128,
+        width: int = 32,
+        padding: int = 12,
+        *,
+        device: torch.device | str | None = None,
+        dtype: torch.dtype | None = None,
+    ) -> None:
+        super().__init__()
+        if case not in CASES:
+            raise PINOError(f"PINO case must be one of {CASES}, got {case!r}")
+        self.case = case
+        self.n_sensors = require_int("PINO", "n_sensors", n_sensors, minimum=1)
+        self.nx = require_int("PINO", "nx", nx, minimum=1)
+        self.nt = require_int("PINO", "nt", nt, minimum=1)
+        self.layers = require_int("PINO", "layers", layers, minimum=1)
+        self.modes = require_int("PINO", "modes", modes, minimum=1)
+        self.width = require_int("PINO", "width", width, minimum=1)
+        self.padding = require_int("PINO", "padding", padding, minimum=0)
+        self._check_modes_fit()
+
+        factory = {"device": device, "dtype": dtype}
+        dense_axis_length = self.nx if case == "buoy" else self.nt
+        self.lift_sensors = nn.Linear(self.n_sensors, dense_axis_length, **factory)
+        self.lift_channels = nn.Linear(1, self.width, **factory)
+        self.fourier_layers = nn.ModuleList(
+            FourierLayer(self.width, self.modes, **factory) for _ in range(self.layers)
+        )
+        widths = (self.width, *PROJECTION_WIDTHS, 1)
+        self.project = nn.Sequential(
+            *(nn.Linear(n_in, n_out, **factory) for n_in, n_out in zip(widths[:-1], widths[1:]))
+        )
+        self._reset_linear_layers()  # the Fourier layers drew their own weights
+
+    def _check_modes_fit(self) -> None:
+        padded_nx, padded_nt = self.nx + self.padding, self.nt + self.padding
+        if 2 * self.modes > padded_nx:
+            raise PINOError(
+                f"PINO modes={self.modes} does not fit x: needs 2*modes={2 * self.modes} <= "
+                f"nx + padding = {padded_nx}"
+            )
+        if self.modes > padded_nt // 2 + 1:
+            raise PINOError(
+                f"PINO modes={self.modes} does not fit t: needs modes <= (nt + padding)//2 + 1 = "
+                f"{padded_nt // 2 + 1}"
+            )
+
+    def reset_parameters(self) -> None:
+        """Draw all weights anew, as the authors initialise them.
+
+        Every ``nn.Linear`` (``I``, ``P``, ``Q``) Xavier-normal with bias ``1e-4``; the Fourier
+        layers as described in ``FourierLayer`` and ``SpectralConv2d``.
+        """
+        for layer in self.fourier_layers:
+            layer.reset_parameters()
+        self._reset_linear_layers()
+
+    def _reset_linear_layers(self) -> None:
+        for module in self.modules():
+            if isinstance(module, nn.Linear):
+                nn.init.xavier_normal_(module.weight)
+                nn.init.constant_(module.bias, LINEAR_BIAS_INIT)
+
+    @property
+    def input_shape(self) -> tuple[int, int]:
+        """Shape of one input sample: ``(n_sensors, nt)`` (buoy) or ``(nx, n_sensors)`` (radar)."""
+        if self.case == "buoy":
+            return (self.n_sensors, self.nt)
+        return (self.nx, self.n_sensors)
+
+    def _check_input(self, measurements: torch.Tensor) -> None:
+        expected = self.input_shape
+        if measurements.dim() != 3 or tuple(measurements.shape[1:]) != expected:
+            raise PINOError(
+                f"PINO(case={self.case!r}) expects input (batch, {expected[0]}, {expected[1]}), "
+                f"got {tuple(measurements.shape)}"
+            )
+        parameter = self.lift_sensors.weight
+        if measurements.dtype != parameter.dtype:
+            raise PINOError(
+                f"PINO(case={self.case!r}) expects input of dtype {parameter.dtype} (its "
+                f"parameters'), got {measurements.dtype}"
+            )
+        if measurements.device != parameter.device:
+            raise PINOError(
+                f"PINO(case={self.case!r}) expects input on {parameter.device} (its parameters'), "
+                f"got {measurements.device}"
+            )
+
+    def _collapsed_projection(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """``Q`` as one affine map: weight ``(1, width)`` and bias ``(1,)``."""
+        weight, bias = self.project[0].weight, self.project[0].bias
+        for linear in self.project[1:]:
+            bias = linear.weight @ bias + linear.bias
+            weight = linear.weight @ weight
+        return weight, bias
+
+    def forward(self, measurements: torch.Tensor) -> torch.Tensor:
+        """Reconstruct the surface elevation from the measurements.
+
+        Parameters
+        ----------
+        measurements : torch.Tensor
+            ``(batch, n_sensors, nt)`` buoy series (``"buoy"``) or ``(batch, nx, n_sensors)``
+            radar snapshots (``"radar"``), in the parameters' dtype and device.
+
+        Returns
+        -------
+        torch.Tensor
+            ``eta`` on the full grid, ``(batch, nx, nt)``.
+
+        Raises
+        ------
+        PINOError
+            If the input shape, dtype or device does not match the model.
+        """
+        self._check_input(measurements)
+        if self.case == "buoy":
+            field = self.lift_sensors(measurements.mT).mT
+        else:
+            field = self.lift_sensors(measurements)
+        # P on a single input channel is an outer product with its weight column
+        latent = torch.addcmul(
+            self.lift_channels.bias.view(1, -1, 1, 1),
+            field.unsqueeze(1),
+            self.lift_channels.weight.view(1, -1, 1, 1),
+        )
+        latent = F.pad(latent, (0, self.padding, 0, self.padding))
+        for layer in self.fourier_layers:
+            latent = layer(latent)
+        batch, width, padded_nx, padded_nt = latent.shape
+        weight, bias = self._collapsed_projection()
+        # Q on the padded grid, then unpad: slicing the one-channel result copies nothing big
+        eta = torch.matmul(weight, latent.view(batch, width, padded_nx * padded_nt))
+        eta = eta.view(batch, padded_nx, padded_nt)[:, : self.nx, : self.nt] + bias
+        return eta
+
+    def extra_repr(self) -> str:
+        return (
+            f"case={self.case!r}, n_sensors={self.n_sensors}, nx={self.nx}, nt={self.nt}, "
+            f"layers={self.layers}, modes={self.modes}, width={self.width}, padding={self.padding}"
+        )

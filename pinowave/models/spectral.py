@@ -1,0 +1,252 @@
+"""Fourier layers of the PINO (paper Sec. II.C.2, Fig. 2; Li et al. 2020, arXiv:2010.08895).
+
+A Fourier layer maps a latent field ``v`` of shape ``(batch, width, nx, nt)`` to
+``GELU(K v + W v + b)``: ``K`` multiplies a truncated set of Fourier modes by learned complex
+matrices (the upper path ``R_Li`` of paper Fig. 2) and ``W v + b`` is a 1x1 convolution, a
+per-point linear map over the channels (the lower path ``W_Li``).
+
+Activations are channel-first so that both FFT axes are the contiguous trailing ones, which is
+several times faster on CPU than transforming strided axes of a channel-last tensor.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from pinowave.models.errors import PINOError, require_int
+
+__all__ = ["FourierLayer", "SpectralConv2d", "truncated_rfft"]
+
+
+class _TruncatedRFFT(torch.autograd.Function):
+    """``rfft`` along the last axis, keeping only its first ``n_modes`` frequencies.
+
+    PyTorch differentiates a one-sided ``rfft`` with a full complex FFT of the zero-padded
+    gradient (twice the work of a real transform). The adjoint of the truncated real DFT is
+    ``Re(sum_k g_k exp(+2 pi i k j / n))``, which one ``irfft`` computes once every frequency
+    that ``irfft`` counts twice (all but 0 and the Nyquist one) is halved.
+    """
+
+    @staticmethod
+    def forward(ctx, signal: torch.Tensor, n_modes: int) -> torch.Tensor:  # type: ignore[override]
+        ctx.length = signal.shape[-1]
+        ctx.n_modes = n_modes
+        return torch.fft.rfft(signal, dim=-1)[..., :n_modes]
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor, None]:  # type: ignore[override]
+        length, n_modes = ctx.length, ctx.n_modes
+        # irfft's 1/length normalisation and its doubling of the inner modes, both undone
+        scale = torch.full((n_modes,), 0.5 * length, dtype=grad.real.dtype, device=grad.device)
+        scale[0] = length
+        if length % 2 == 0 and n_modes == length // 2 + 1:
+            scale[-1] = length
+        return torch.fft.irfft(grad * scale, n=length, dim=-1), None
+
+
+def truncated_rfft(signal: torch.Tensor, n_modes: int) -> torch.Tensor:
+    """First ``n_modes`` coefficients of ``torch.fft.rfft(signal, dim=-1)``, with a cheap backward.
+
+    Parameters
+    ----------
+    signal : torch.Tensor
+        Real tensor ``(..., n)``.
+    n_modes : int
+        Number of frequencies to keep, ``1 <= n_modes <= n // 2 + 1``.
+
+    Returns
+    -------
+    torch.Tensor
+        Complex tensor ``(..., n_modes)``, unnormalised (``norm="backward"``) like ``rfft``.
+    """
+    return _TruncatedRFFT.apply(signal, n_modes)
+
+
+class SpectralConv2d(nn.Module):
+    """Multiplication of the lowest Fourier modes of a 2D field by learned complex matrices.
+
+    The upper path ``R_Li`` of a Fourier layer (paper Fig. 2; Li et al. 2020, Eq. 4). The field
+    is transformed with an FFT along x and an ``rfft`` along t; the modes kept are the x
+    wavenumbers ``[:modes]`` and ``[-modes:]`` (non-negative and negative) times the t
+    frequencies ``[:modes]``; each kept mode ``(kx, kt)`` is multiplied by its own complex
+    ``(width, width)`` matrix over the channels; all other modes are set to zero before the
+    inverse transform.
+
+    Parameters
+    ----------
+    width : int
+        Number of channels ``n_w`` of the latent field (input and output).
+    modes : int
+        Number of modes ``n_m`` kept per side in x and along t.
+    device, dtype
+        Factory arguments of the (real) parameters, as for ``torch.nn.Linear``.
+
+    Attributes
+    ----------
+    weight_kx_nonnegative, weight_kx_negative : torch.nn.Parameter
+        Real tensors ``(modes, modes, width, width, 2)``: real and imaginary parts of the
+        complex weights for the x-modes ``[:modes]`` and ``[-modes:]``. Entry
+        ``[kx, kt, i, o]`` is the authors' ``weights[i, o, kx, kt]``: stored mode-major so the
+        contraction is a batched matrix product that never copies the weights, and as real
+        pairs so ``.double()``/``.to(dtype)`` convert them like every other parameter (both
+        drop or ignore the imaginary part of complex parameters). Initialised uniform in
+        ``[0, 1/width^2)``, real and imaginary parts alike, as the authors.
+    """
+
+    def __init__(
+        self,
+        width: int,
+        modes: int,
+        *,
+        device: torch.device | str | None = None,
+        dtype: torch.dtype | None = None,
+    ) -> None:
+        super().__init__()
+        self.width = require_int("SpectralConv2d", "width", width, minimum=1)
+        self.modes = require_int("SpectralConv2d", "modes", modes, minimum=1)
+        shape = (self.modes, self.modes, self.width, self.width, 2)
+        factory = {"device": device, "dtype": dtype}
+        self.weight_kx_nonnegative = nn.Parameter(torch.empty(shape, **factory))
+        self.weight_kx_negative = nn.Parameter(torch.empty(shape, **factory))
+        self.reset_parameters()
+
+    def reset_parameters(self) -> None:
+        """Draw the weights uniform in ``[0, 1/width^2)`` (real and imaginary parts)."""
+        for weight in (self.weight_kx_nonnegative, self.weight_kx_negative):
+            nn.init.uniform_(weight, 0.0, 1.0 / self.width**2)
+
+    def check_grid(self, nx: int, nt: int) -> None:
+        """Raise ``PINOError`` unless a ``nx`` x ``nt`` grid holds the kept modes.
+
+        The x axis holds ``2 * modes`` distinct wavenumbers only if ``2 * modes <= nx``; the
+        ``rfft`` along t has ``nt // 2 + 1`` frequencies.
+        """
+        if 2 * self.modes > nx:
+            raise PINOError(
+                f"modes={self.modes} needs 2*modes={2 * self.modes} x-modes but the (padded) x axis "
+                f"has {nx} points"
+            )
+        if self.modes > nt // 2 + 1:
+            raise PINOError(
+                f"modes={self.modes} exceeds the {nt // 2 + 1} t-frequencies of the (padded) "
+                f"t axis with {nt} points (nt//2 + 1)"
+            )
+
+    def forward(self, latent: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
+        """Apply the spectral convolution.
+
+        Parameters
+        ----------
+        latent : torch.Tensor
+            Real field ``(batch, width, nx, nt)`` with ``2 * modes <= nx`` and
+            ``modes <= nt // 2 + 1``.
+        bias : torch.Tensor, optional
+            ``(width,)`` constant added to every point of the output channels. It is added to
+            the zero mode before the inverse transform, where it costs ``batch * width`` additions
+            instead of a pass over the whole field.
+
+        Returns
+        -------
+        torch.Tensor
+            Real field ``(batch, width, nx, nt)``.
+        """
+        batch, width, nx, nt = latent.shape
+        self.check_grid(nx, nt)
+        modes = self.modes
+        # t first: the rfft halves the data, the truncation keeps modes of nt//2+1 columns,
+        # and the x transform then runs on those columns only
+        spectrum = torch.fft.fft(truncated_rfft(latent, modes), dim=-2)
+        mixed_nonnegative = torch.einsum(
+            "bixt,xtio->boxt",
+            spectrum[..., :modes, :],
+            torch.view_as_complex(self.weight_kx_nonnegative),
+        )
+        mixed_negative = torch.einsum(
+            "bixt,xtio->boxt",
+            spectrum[..., nx - modes :, :],
+            torch.view_as_complex(self.weight_kx_negative),
+        )
+        blocks = [mixed_nonnegative, mixed_negative]
+        if 2 * modes < nx:
+            blocks.insert(1, mixed_nonnegative.new_zeros(batch, width, nx - 2 * modes, modes))
+        spectrum = torch.cat(blocks, dim=-2)
+        if bias is not None:
+            # a constant c on every point has the unnormalised transform c * nx * nt at (0, 0)
+            spectrum[:, :, 0, 0] += bias * (nx * nt)
+        return torch.fft.irfft(torch.fft.ifft(spectrum, dim=-2), n=nt, dim=-1)
+
+
+class FourierLayer(nn.Module):
+    """One Fourier layer ``v -> GELU(K v + W v + b)`` (paper Sec. II.C.2, Fig. 2).
+
+    Parameters
+    ----------
+    width : int
+        Number of channels ``n_w`` of the latent field.
+    modes : int
+        Number of Fourier modes ``n_m`` kept by the spectral path, see ``SpectralConv2d``.
+    device, dtype
+        Factory arguments of the parameters.
+
+    Attributes
+    ----------
+    spectral : SpectralConv2d
+        The upper path ``R_Li``.
+    pointwise_weight : torch.nn.Parameter
+        ``(width_out, width_in)``, the 1x1 convolution of the lower path ``W_Li``.
+    pointwise_bias : torch.nn.Parameter
+        ``(width,)``, its bias. Both are initialised as PyTorch initialises ``nn.Conv2d``
+        (uniform in ``+-1/sqrt(width)``), which the authors' code leaves in place.
+    """
+
+    def __init__(
+        self,
+        width: int,
+        modes: int,
+        *,
+        device: torch.device | str | None = None,
+        dtype: torch.dtype | None = None,
+    ) -> None:
+        super().__init__()
+        factory = {"device": device, "dtype": dtype}
+        self.spectral = SpectralConv2d(width, modes, **factory)
+        self.pointwise_weight = nn.Parameter(torch.empty(width, width, **factory))
+        self.pointwise_bias = nn.Parameter(torch.empty(width, **factory))
+        self._reset_pointwise()  # the spectral weights were drawn by SpectralConv2d
+
+    def reset_parameters(self) -> None:
+        """Draw all weights anew: the spectral ones as ``SpectralConv2d``, the 1x1 as ``nn.Conv2d``."""
+        self.spectral.reset_parameters()
+        self._reset_pointwise()
+
+    def _reset_pointwise(self) -> None:
+        nn.init.kaiming_uniform_(self.pointwise_weight, a=math.sqrt(5))
+        bound = 1.0 / math.sqrt(self.pointwise_weight.shape[1])
+        nn.init.uniform_(self.pointwise_bias, -bound, bound)
+
+    def forward(self, latent: torch.Tensor) -> torch.Tensor:
+        """Apply the layer.
+
+        Parameters
+        ----------
+        latent : torch.Tensor
+            Real field ``(batch, width, nx, nt)``.
+
+        Returns
+        -------
+        torch.Tensor
+            Real field ``(batch, width, nx, nt)``.
+        """
+        batch, width, nx, nt = latent.shape
+        spectral = self.spectral(latent, bias=self.pointwise_bias)
+        # one fused pass: spectral + W @ latent, per sample, over the flattened grid
+        summed = torch.baddbmm(
+            spectral.reshape(batch, width, nx * nt),
+            self.pointwise_weight.expand(batch, width, width),
+            latent.reshape(batch, width, nx * nt),
+        )
+        return F.gelu(summed).view(batch, width, nx, nt)
