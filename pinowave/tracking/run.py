@@ -1,0 +1,59 @@
+"""Open the MLflow run of a training command and record its configuration."""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+from mlflow.entities import Param
+
+from pinowave.tracking.logger import EpochMLFlowLogger, flatten_config
+from pinowave.tracking.settings import MlflowSettings, resolve_tracking_uri
+
+__all__ = ["CONFIG_ARTIFACT", "start_run"]
+
+CONFIG_ARTIFACT = "config.yaml"
+"""Artifact name of the resolved config; ``pinowave fit --config`` accepts it as is."""
+
+_BATCH = 100  # MLflow accepts at most 100 params or tags per log_batch call
+_MAX_PARAM_LENGTH = 6000  # MLflow 3's limit on a param value
+
+
+def start_run(
+    settings: MlflowSettings,
+    config: Mapping[str, Any],
+    *,
+    tags: Mapping[str, str] | None = None,
+) -> EpochMLFlowLogger:
+    """Create the run and log the resolved config (flattened params and ``config.yaml``).
+
+    Call on rank 0 only (other ranks leave the logger's run unset; Lightning logs on rank 0).
+
+    Args:
+        settings: The ``mlflow:`` section of the config.
+        config: The whole resolved config (nested dict, as ``--print_config`` shows it).
+        tags: Extra tags (e.g. ``mlflow.parentRunId``, which nests the run under a study's
+            parent run in the UI), on top of ``settings.tags``; set when the run is created.
+
+    Returns:
+        A logger bound to the new run (``logger.run_id``).
+    """
+    all_tags = {str(k): str(v) for k, v in {**settings.tags, **(tags or {})}.items()}
+    logger = EpochMLFlowLogger(
+        experiment_name=settings.experiment_name,
+        run_name=settings.run_name,
+        tracking_uri=resolve_tracking_uri(settings.tracking_uri),
+        tags=all_tags or None,
+    )
+    client, run_id = logger.experiment, logger.run_id
+    params = [Param(key, value[:_MAX_PARAM_LENGTH]) for key, value in flatten_config(config).items()]
+    for start in range(0, len(params), _BATCH):
+        client.log_batch(run_id, params=params[start : start + _BATCH])
+    with tempfile.TemporaryDirectory(prefix="pinowave-config-") as scratch:
+        path = Path(scratch) / CONFIG_ARTIFACT
+        path.write_text(yaml.safe_dump(dict(config), sort_keys=False))
+        client.log_artifact(run_id, str(path))
+    return logger

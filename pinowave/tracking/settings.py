@@ -1,0 +1,76 @@
+"""Where and how a training run is tracked in MLflow.
+
+The tracking URI is resolved in this order (first one set wins):
+
+1. ``mlflow.tracking_uri`` in the YAML config or on the command line,
+2. the ``MLFLOW_TRACKING_URI`` environment variable,
+3. ``sqlite:///mlflow.db``, a SQLite store in the working directory.
+
+MLflow 3 refuses a plain ``./mlruns`` file store by default, so the embedded default is SQLite;
+MLflow stores the run artifacts of that store under ``./mlruns/<experiment id>/``.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+
+__all__ = ["DEFAULT_TRACKING_URI", "TRACKING_URI_ENV", "MlflowSettings", "resolve_tracking_uri", "ui_command"]
+
+DEFAULT_TRACKING_URI = "sqlite:///mlflow.db"
+TRACKING_URI_ENV = "MLFLOW_TRACKING_URI"
+
+
+@dataclass
+class MlflowSettings:
+    """The ``mlflow:`` section of a pinowave training config.
+
+    Args:
+        enabled: Track the run in MLflow. Off, training still runs and checkpoints are still
+            written; nothing is logged.
+        tracking_uri: MLflow tracking URI; ``None`` falls back to ``MLFLOW_TRACKING_URI`` and
+            then to ``sqlite:///mlflow.db`` (see the module docstring).
+        experiment_name: MLflow experiment that receives the run (created if missing).
+        run_name: Name shown in the MLflow UI; ``None`` lets MLflow choose one.
+        tags: Extra run tags, e.g. ``{"case": "buoy", "purpose": "paper"}``.
+        log_model: Log the best weights as an MLflow model at the end of ``fit``, loadable by
+            ``pinowave reconstruct --model runs:/<run_id>/model`` and ``mlflow.pytorch.load_model``.
+        registered_model_name: Also register that model under this name in the model registry.
+        panel_samples: Sample ids (the ``sample`` coordinate of the file) of the test samples
+            drawn as reconstruction panels; ``None`` draws the test samples with the median and
+            the largest SSP(eta) (the first test sample when the file has no ground truth).
+    """
+
+    enabled: bool = True
+    tracking_uri: str | None = None
+    experiment_name: str = "pinowave"
+    run_name: str | None = None
+    tags: dict[str, str] = field(default_factory=dict)
+    log_model: bool = True
+    registered_model_name: str | None = None
+    panel_samples: list[int] | None = None
+
+
+def resolve_tracking_uri(configured: str | None = None) -> str:
+    """The tracking URI to use: the configured one, else ``$MLFLOW_TRACKING_URI``, else SQLite.
+
+    Args:
+        configured: ``mlflow.tracking_uri`` from the config (``None`` or empty when not set).
+
+    Returns:
+        An MLflow tracking URI such as ``sqlite:///mlflow.db`` or ``http://host:5000``.
+    """
+    if configured:
+        return configured
+    return os.environ.get(TRACKING_URI_ENV) or DEFAULT_TRACKING_URI
+
+
+def ui_command(tracking_uri: str) -> str:
+    """The shell command that opens the MLflow UI on ``tracking_uri``.
+
+    A remote tracking server already serves its own UI, so for ``http(s)://`` URIs this is
+    just the address to open.
+    """
+    if tracking_uri.startswith(("http://", "https://")):
+        return f"open {tracking_uri} in a browser"
+    return f"mlflow ui --backend-store-uri {tracking_uri}"

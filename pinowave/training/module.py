@@ -1,0 +1,248 @@
+"""The LightningModule: a PINO trained with the physics-informed loss, no ground truth needed.
+
+Wiring only: the network is :class:`pinowave.models.PINO` inside a
+:class:`~pinowave.training.reconstructor.WaveReconstructor`, the loss is
+:class:`~pinowave.training.loss.PINOLoss`, the metric :class:`pinowave.metrics.SSP`.
+Batches are the dicts of :mod:`pinowave.data.datamodule`.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from lightning.pytorch import LightningModule
+from torch import Tensor, nn
+
+from pinowave.metrics import SSP, ssp
+from pinowave.models import PINO, count_weights
+from pinowave.physics.regions import central_slices
+from pinowave.training.loss import LOSS_TERMS, PINOLoss
+from pinowave.training.reconstructor import WaveReconstructor
+
+__all__ = ["PINOModule", "TEST_TABLE_COLUMNS"]
+
+STAGES = ("train", "val", "test")
+FIELDS = ("eta", "phis")
+
+TEST_TABLE_COLUMNS: tuple[str, ...] = (
+    "sample",
+    "peak_wavelength",
+    "steepness",
+    "hs",
+    "seed",
+    "ssp_eta",
+    "ssp_phis",
+    "inference_time_s",
+)
+"""Columns of :attr:`PINOModule.test_table` (one row per test sample; SSPs NaN without truth)."""
+
+
+class PINOModule(LightningModule):
+    """Physics-informed neural operator for wave field reconstruction (paper Sec. II.C).
+
+    Logged per epoch for ``train``, ``val`` and ``test`` (``<stage>/<name>``): every loss
+    term of :data:`pinowave.training.loss.LOSS_TERMS`, and, when the data have ground truth,
+    ``ssp_eta``, ``ssp_phis`` (mean over samples, central region) and their variances
+    ``ssp_eta_var``, ``ssp_phis_var``; also ``train/epoch_time_s``, ``train/lr`` and
+    ``test/inference_time_s`` (reconstruction time per sample, eta and Phi^s).
+
+    Args:
+        case: ``"buoy"`` (case A) or ``"radar"`` (case B); linked from the data.
+        n_sensors: Size of the sparse input axis (buoys or radar snapshots); linked.
+        nx: Grid points along x; linked.
+        nt: Time steps; linked.
+        dx: Grid spacing [m]; linked.
+        dt: Time step [s]; linked.
+        depth: Water depth [m]; linked.
+        layers: Fourier layers n_F.
+        modes: Fourier modes n_m kept per axis.
+        width: Latent channels n_w.
+        padding: Zero padding at the end of both axes before the Fourier layers.
+        hosm_order: Order M of the HOSM series in the physics loss.
+        window_alpha: Tukey parameter of the tapers in the loss and in Phi^s.
+        sensor_weight: Weight of L_sensor.
+        kinematic_weight: Weight of L_phy,1.
+        dynamic_weight: Weight of L_phy,2.
+        regularization_weight: lambda_reg, weight of L_reg.
+        lr: Initial AdamW learning rate.
+        weight_decay: AdamW weight decay.
+        lr_step_epochs: The learning rate is multiplied by ``lr_gamma`` every this many epochs.
+        lr_gamma: Factor of each learning-rate step.
+    """
+
+    def __init__(
+        self,
+        case: Literal["buoy", "radar"] = "buoy",
+        n_sensors: int = 5,
+        nx: int = 500,
+        nt: int = 500,
+        dx: float = 2000.0 / 512,
+        dt: float = 0.2,
+        depth: float = 500.0,
+        layers: int = 3,
+        modes: int = 128,
+        width: int = 32,
+        padding: int = 12,
+        hosm_order: int = 4,
+        window_alpha: float = 0.05,
+        sensor_weight: float = 1.0,
+        kinematic_weight: float = 1.0,
+        dynamic_weight: float = 1.0,
+        regularization_weight: float = 0.25,
+        lr: float = 1e-3,
+        weight_decay: float = 0.01,
+        lr_step_epochs: int = 25,
+        lr_gamma: float = 0.5,
+    ) -> None:
+        super().__init__()
+        # The run's params are the whole resolved config (pinowave.tracking), not these alone.
+        self.save_hyperparameters(logger=False)
+        self.configure_models()
+        self.configure_losses()
+        self.configure_metrics()
+        self.test_table: dict[str, np.ndarray] = {}
+        self._test_records: dict[str, list[Tensor]] = {}
+        self._epoch_started = 0.0
+
+    # ------------------------------------------------------------------ configuration
+    def configure_models(self) -> None:
+        h = self.hparams
+        network = PINO(h.case, h.n_sensors, h.nx, h.nt, h.layers, h.modes, h.width, h.padding)
+        self.reconstructor = WaveReconstructor(network, dx=h.dx, depth=h.depth, window_alpha=h.window_alpha)
+
+    def configure_losses(self) -> None:
+        h = self.hparams
+        self.loss_fn = PINOLoss(
+            h.dx,
+            h.dt,
+            h.depth,
+            order=h.hosm_order,
+            window_alpha=h.window_alpha,
+            sensor_weight=h.sensor_weight,
+            kinematic_weight=h.kinematic_weight,
+            dynamic_weight=h.dynamic_weight,
+            regularization_weight=h.regularization_weight,
+        )
+
+    def configure_metrics(self) -> None:
+        self.ssp_metrics = nn.ModuleDict({f"{stage}_{field}": SSP() for stage in STAGES for field in FIELDS})
+
+    def configure_optimizers(self) -> dict[str, Any]:
+        h = self.hparams
+        optimizer = torch.optim.AdamW(self.parameters(), lr=h.lr, weight_decay=h.weight_decay)
+        scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=h.lr_step_epochs, gamma=h.lr_gamma)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
+
+    @property
+    def n_weights(self) -> int:
+        """Number of real weights of the network (complex weights count twice)."""
+        return count_weights(self.reconstructor.network)
+
+    # ------------------------------------------------------------------ forward
+    def forward(self, measurements: Tensor) -> Tensor:
+        """Surface elevation [m] ``(batch, nx, nt)`` from measurements ``(batch, a, b)``."""
+        return self.reconstructor(measurements)
+
+    def _step(self, batch: dict[str, Tensor], stage: str) -> Tensor:
+        eta = self(batch["input"])
+        terms, fields = self.loss_fn(eta, batch["eta_cal"], batch["sensor_index"], return_fields=True)
+        self._log_terms(terms, stage, batch_size=eta.shape[0])
+        if "eta" in batch:
+            self._update_ssp(stage, eta, fields["phis"], batch)
+        return terms["loss"]
+
+    def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
+        loss = self._step(batch, "train")
+        self.log("loss", loss, prog_bar=True, logger=False, on_step=True, on_epoch=False)
+        return loss
+
+    def validation_step(self, batch: dict[str, Tensor], batch_idx: int) -> None:
+        self._step(batch, "val")
+
+    def test_step(self, batch: dict[str, Tensor], batch_idx: int) -> None:
+        started = time.perf_counter()
+        eta, phis = self.reconstructor.fields(batch["input"])
+        if eta.is_cuda:
+            torch.cuda.synchronize(eta.device)
+        per_sample_time = (time.perf_counter() - started) / eta.shape[0]
+        terms = self.loss_fn(eta, batch["eta_cal"], batch["sensor_index"])
+        self._log_terms(terms, "test", batch_size=eta.shape[0])
+        self.log("test/inference_time_s", per_sample_time, on_step=False, on_epoch=True, batch_size=eta.shape[0], sync_dist=True)
+        nan = torch.full_like(batch["peak_wavelength"], float("nan"))
+        ssp_eta = ssp_phis = nan
+        if "eta" in batch:
+            self._update_ssp("test", eta, phis, batch)
+            x_slice, t_slice = central_slices(eta.shape[-2], eta.shape[-1])
+            ssp_eta = ssp(eta[:, x_slice, t_slice], batch["eta"][:, x_slice, t_slice]).double()
+            ssp_phis = ssp(phis[:, x_slice, t_slice], batch["phis"][:, x_slice, t_slice]).double()
+        row = {
+            "sample": batch["sample"],
+            "peak_wavelength": batch["peak_wavelength"],
+            "steepness": batch["steepness"],
+            "hs": batch["hs"],
+            "seed": batch["seed"],
+            "ssp_eta": ssp_eta,
+            "ssp_phis": ssp_phis,
+            "inference_time_s": torch.full_like(nan, per_sample_time),
+        }
+        for name, values in row.items():
+            self._test_records.setdefault(name, []).append(values.detach())
+
+    def predict_step(self, batch: dict[str, Tensor], batch_idx: int) -> dict[str, Tensor]:
+        """``{"sample": (b,), "eta": (b, nx, nt) [m], "phis": (b, nx, nt) [m^2/s]}``."""
+        eta, phis = self.reconstructor.fields(batch["input"])
+        return {"sample": batch["sample"], "eta": eta, "phis": phis}
+
+    # ------------------------------------------------------------------ epoch hooks
+    def on_train_epoch_start(self) -> None:
+        self._epoch_started = time.perf_counter()
+
+    def on_train_epoch_end(self) -> None:
+        self.log("train/epoch_time_s", time.perf_counter() - self._epoch_started)
+        self.log("train/lr", self.optimizers().param_groups[0]["lr"])
+        self._log_ssp_variance("train")
+
+    def on_validation_epoch_end(self) -> None:
+        self._log_ssp_variance("val")
+
+    def on_test_epoch_start(self) -> None:
+        self._test_records = {}
+        self.test_table = {}
+
+    def on_test_epoch_end(self) -> None:
+        self._log_ssp_variance("test")
+        self.test_table = self._gather_test_records()
+
+    # ------------------------------------------------------------------ logging helpers
+    def _log_terms(self, terms: dict[str, Tensor], stage: str, batch_size: int) -> None:
+        for name in LOSS_TERMS:
+            self.log(f"{stage}/{name}", terms[name], on_step=False, on_epoch=True, batch_size=batch_size, sync_dist=True)
+
+    def _update_ssp(self, stage: str, eta: Tensor, phis: Tensor, batch: dict[str, Tensor]) -> None:
+        for field, predicted in (("eta", eta), ("phis", phis)):
+            metric = self.ssp_metrics[f"{stage}_{field}"]
+            metric.update(predicted, batch[field])
+            self.log(f"{stage}/ssp_{field}", metric, on_step=False, on_epoch=True, batch_size=eta.shape[0])
+
+    def _log_ssp_variance(self, stage: str) -> None:
+        for field in FIELDS:
+            metric = self.ssp_metrics[f"{stage}_{field}"]
+            # Every process sees ground truth or none does (it is a property of the file),
+            # so this collective call is made on all ranks or on none.
+            if metric.update_called:
+                self.log(f"{stage}/ssp_{field}_var", metric.variance().float())
+
+    def _gather_test_records(self) -> dict[str, np.ndarray]:
+        """Per-sample test rows of all processes, one per sample, sorted by sample index."""
+        if not self._test_records:
+            return {}
+        local = {name: torch.cat(values) for name, values in self._test_records.items()}
+        if self.trainer.world_size > 1:
+            # DistributedSampler pads the ranks to equal length by repeating samples.
+            local = {name: self.all_gather(values).reshape(-1) for name, values in local.items()}
+        samples = local["sample"].cpu().numpy()
+        _, first = np.unique(samples, return_index=True)
+        return {name: local[name].cpu().numpy()[first] for name in TEST_TABLE_COLUMNS}
