@@ -1,0 +1,226 @@
+"""The PINO training loss: sensor fit, free-surface physics and a variance regulariser.
+
+Paper Sec. II.C.2, Eqs. (13)-(18), with the residuals of Eqs. (15)-(16) corrected as in
+FACTS.md (see ``docs/loss.md``)::
+
+    L = w_sensor L_sensor + w_kinematic L_phy,1 + w_dynamic L_phy,2 + lambda_reg L_reg
+
+Every term is evaluated on the central region only (``pinowave.physics.central_slices``),
+divided per sample by ``N_norm = mean(eta_cal^2)`` over the sensors and the central time
+window, and then averaged over the batch.
+"""
+
+from collections.abc import Sequence
+
+import torch
+from torch import Tensor, nn
+
+from pinowave.physics.constants import GRAVITY
+from pinowave.physics.regions import central_slices
+from pinowave.physics.residuals import fsbc_residuals, linear_potential
+
+__all__ = ["LOSS_TERMS", "LossInputError", "PINOLoss"]
+
+LOSS_TERMS: tuple[str, ...] = ("loss", "sensor", "kinematic", "dynamic", "regularization")
+"""Keys of the dict returned by :class:`PINOLoss`."""
+
+
+class LossInputError(ValueError):
+    """Raised when the loss receives inputs of the wrong shape, kind or range."""
+
+
+class PINOLoss(nn.Module):
+    """Physics-informed loss of the PINO (paper Eqs. 13-18, corrected residuals).
+
+    The surface potential is not a network output: it follows from the predicted elevation
+    by linear theory (``linear_potential``, waves travelling towards +x); the residuals of
+    the kinematic and dynamic surface conditions then follow from ``fsbc_residuals``.
+    Per sample b, with ``C`` the central region and ``T`` its time window:
+
+    - ``N_norm[b] = mean_{sensors, T} eta_cal^2``
+    - ``sensor = mean_{sensors, T} (eta[sensor_x] - eta_cal)^2 / N_norm``
+    - ``kinematic = mean_C kinematic_residual^2 / N_norm``, ``dynamic`` likewise
+    - ``regularization = (std_{sensors, T}(eta_cal) - std_C(eta))^2 / N_norm``
+      (sample standard deviations as ``torch.std``, as the authors; all sensors pooled)
+
+    and each term is then averaged over the batch. The physics terms keep their physical
+    units divided by m^2 (so ``kinematic`` is in 1/s^2 and ``dynamic`` in m^2/s^4), as in
+    the paper; the weights balance them.
+
+    Args:
+        dx: Grid spacing along x [m].
+        dt: Time step [s].
+        depth: Water depth [m] (``math.inf`` for deep water).
+        order: Order M of the HOSM series for W (paper: 4).
+        window_alpha: Tukey parameter of the tapers before each transform (paper: 0.05).
+        sensor_weight: Weight of ``L_sensor`` (paper: 1).
+        kinematic_weight: Weight of ``L_phy,1`` (paper: 1).
+        dynamic_weight: Weight of ``L_phy,2`` (paper: 1).
+        regularization_weight: ``lambda_reg``, weight of ``L_reg`` (paper: 0.25).
+        g: Gravitational acceleration [m/s^2].
+
+    Example:
+        >>> loss_fn = PINOLoss(dx=3.90625, dt=0.2, depth=500.0)
+        >>> terms = loss_fn(eta_pred, buoy_eta, buoy_index)   # (8, 500, 500), (8, 5, 500), (5,)
+        >>> terms["loss"].backward()
+    """
+
+    def __init__(
+        self,
+        dx: float,
+        dt: float,
+        depth: float,
+        *,
+        order: int = 4,
+        window_alpha: float = 0.05,
+        sensor_weight: float = 1.0,
+        kinematic_weight: float = 1.0,
+        dynamic_weight: float = 1.0,
+        regularization_weight: float = 0.25,
+        g: float = GRAVITY,
+    ) -> None:
+        super().__init__()
+        for name, value in (("dx", dx), ("dt", dt), ("depth", depth), ("g", g)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+                raise LossInputError(f"PINOLoss: {name} must be a positive float, got {value!r}")
+        if isinstance(order, bool) or not isinstance(order, int) or order < 1:
+            raise LossInputError(f"PINOLoss: order must be an int >= 1, got {order!r}")
+        if isinstance(window_alpha, bool) or not isinstance(window_alpha, (int, float)) or not 0 <= window_alpha <= 1:
+            raise LossInputError(f"PINOLoss: window_alpha must be in [0, 1], got {window_alpha!r}")
+        weights = {
+            "sensor_weight": sensor_weight,
+            "kinematic_weight": kinematic_weight,
+            "dynamic_weight": dynamic_weight,
+            "regularization_weight": regularization_weight,
+        }
+        for name, value in weights.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
+                raise LossInputError(f"PINOLoss: {name} must be a non-negative float, got {value!r}")
+        self.dx, self.dt, self.depth = dx, dt, depth
+        self.order, self.window_alpha, self.g = order, window_alpha, g
+        self.weights = {
+            "sensor": float(sensor_weight),
+            "kinematic": float(kinematic_weight),
+            "dynamic": float(dynamic_weight),
+            "regularization": float(regularization_weight),
+        }
+
+    def extra_repr(self) -> str:
+        weights = ", ".join(f"{name}={value:g}" for name, value in self.weights.items())
+        return (
+            f"dx={self.dx:g}, dt={self.dt:g}, depth={self.depth:g}, order={self.order}, "
+            f"window_alpha={self.window_alpha:g}, weights=({weights})"
+        )
+
+    def forward(
+        self,
+        eta: Tensor,
+        eta_cal: Tensor,
+        sensor_indices: Tensor | Sequence[int],
+        *,
+        return_fields: bool = False,
+    ) -> dict[str, Tensor] | tuple[dict[str, Tensor], dict[str, Tensor]]:
+        """Loss terms of a batch.
+
+        Args:
+            eta: Predicted elevation [m], shape ``(batch, nx, nt)``, float32 or float64.
+            eta_cal: Sensor series [m], shape ``(batch, n_sensors, nt)``: the 5 buoys in case
+                "buoy", the calibration buoy (n_sensors = 1) in case "radar".
+            sensor_indices: x grid indices of the sensors, shape ``(n_sensors,)`` shared by
+                the batch or ``(batch, n_sensors)``; each in ``[0, nx)``.
+            return_fields: Also return the fields behind the terms.
+
+        Returns:
+            ``terms``: dict with keys ``LOSS_TERMS``, each a 0-d tensor; ``"loss"`` is the
+            weighted total, the others are unweighted. With ``return_fields``, the tuple
+            ``(terms, fields)`` where ``fields`` holds, each ``(batch, nx, nt)``: ``"phis"``,
+            the linear surface potential [m^2/s] (so that SSP(Phi^s) needs no recomputation),
+            and the residual fields ``"kinematic"`` [m/s] and ``"dynamic"`` [m^2/s^2] (valid
+            in the central region only).
+
+        Raises:
+            LossInputError: On shape, dtype or device mismatches, sensor indices out of
+                range, or an all-zero sensor series (N_norm = 0).
+        """
+        indices = self._check_inputs(eta, eta_cal, sensor_indices)
+        batch, nx, nt = eta.shape
+        x_central, t_central = central_slices(nx, nt)
+
+        cal_central = eta_cal[..., t_central]
+        n_norm = cal_central.square().mean(dim=(-2, -1))
+        if bool((n_norm == 0).any()):
+            raise LossInputError("PINOLoss: eta_cal is zero for a sample, so N_norm = mean(eta_cal^2) = 0")
+
+        at_sensors = torch.gather(eta, 1, indices.unsqueeze(-1).expand(-1, -1, nt))
+        sensor = (at_sensors[..., t_central] - cal_central).square().mean(dim=(-2, -1))
+
+        phis = linear_potential(eta, dx=self.dx, depth=self.depth, window_alpha=self.window_alpha, g=self.g)
+        kinematic_field, dynamic_field = fsbc_residuals(
+            eta,
+            phis,
+            dx=self.dx,
+            dt=self.dt,
+            depth=self.depth,
+            order=self.order,
+            window_alpha=self.window_alpha,
+            g=self.g,
+        )
+        kinematic = kinematic_field[..., x_central, t_central].square().mean(dim=(-2, -1))
+        dynamic = dynamic_field[..., x_central, t_central].square().mean(dim=(-2, -1))
+
+        std_cal = cal_central.reshape(batch, -1).std(dim=-1)
+        std_pred = eta[..., x_central, t_central].reshape(batch, -1).std(dim=-1)
+        regularization = (std_cal - std_pred).square()
+
+        per_sample = {
+            "sensor": sensor,
+            "kinematic": kinematic,
+            "dynamic": dynamic,
+            "regularization": regularization,
+        }
+        terms = {name: (value / n_norm).mean() for name, value in per_sample.items()}
+        total = sum(self.weights[name] * value for name, value in terms.items())
+        terms = {"loss": total, **terms}
+        if not return_fields:
+            return terms
+        return terms, {"phis": phis, "kinematic": kinematic_field, "dynamic": dynamic_field}
+
+    @staticmethod
+    def _check_inputs(eta: Tensor, eta_cal: Tensor, sensor_indices: Tensor | Sequence[int]) -> Tensor:
+        """Validate the inputs; return the sensor indices as a long tensor (batch, n_sensors)."""
+        for name, value in (("eta", eta), ("eta_cal", eta_cal)):
+            if not isinstance(value, Tensor) or value.dtype not in (torch.float32, torch.float64):
+                got = value.dtype if isinstance(value, Tensor) else type(value).__name__
+                raise LossInputError(f"PINOLoss: {name} must be a float32 or float64 tensor, got {got}")
+            if value.ndim != 3:
+                expected = "(batch, nx, nt)" if name == "eta" else "(batch, n_sensors, nt)"
+                raise LossInputError(f"PINOLoss: {name} must have shape {expected}, got {tuple(value.shape)}")
+        batch, nx, nt = eta.shape
+        if eta_cal.shape[0] != batch or eta_cal.shape[1] < 1 or eta_cal.shape[2] != nt:
+            raise LossInputError(
+                f"PINOLoss: eta_cal must have shape (batch={batch}, n_sensors >= 1, nt={nt}) to match eta, "
+                f"got {tuple(eta_cal.shape)}"
+            )
+        if eta_cal.dtype != eta.dtype or eta_cal.device != eta.device:
+            raise LossInputError(
+                f"PINOLoss: eta_cal must have the dtype and device of eta ({eta.dtype}, {eta.device}), "
+                f"got ({eta_cal.dtype}, {eta_cal.device})"
+            )
+        n_sensors = eta_cal.shape[1]
+        indices = torch.as_tensor(sensor_indices)
+        given_shape = tuple(indices.shape)
+        if indices.is_floating_point() or indices.is_complex() or indices.dtype == torch.bool:
+            raise LossInputError(f"PINOLoss: sensor_indices must be integers, got dtype {indices.dtype}")
+        if indices.ndim == 1:
+            indices = indices.unsqueeze(0).expand(batch, -1)
+        if indices.shape != (batch, n_sensors):
+            raise LossInputError(
+                f"PINOLoss: sensor_indices must have shape ({n_sensors},) or ({batch}, {n_sensors}) "
+                f"to match eta_cal, got {given_shape}"
+            )
+        if indices.numel() and bool(((indices < 0) | (indices >= nx)).any()):
+            raise LossInputError(
+                f"PINOLoss: sensor_indices must lie in [0, nx={nx}), got min {int(indices.min())} "
+                f"and max {int(indices.max())}"
+            )
+        return indices.to(device=eta.device, dtype=torch.long)
