@@ -1,1 +1,19 @@
+"""Optuna hyperparameter studies of pinowave training runs, tracked in MLflow.
 
+See ``docs/tuning.md``. The command line is :mod:`pinowave.tuning.cli` (``pinowave sweep``,
+``pinowave sweep-report``); the layers below it, from the study file to the table:
+
+- :mod:`~pinowave.tuning.spec`: study files parsed into a checked :class:`StudySpec`;
+- :mod:`~pinowave.tuning.storage`: journal file or database storages;
+- :mod:`~pinowave.tuning.study`: creating/joining a study, its trial queue and budget;
+- :mod:`~pinowave.tuning.liveness`: heartbeats, dead workers, reruns;
+- :mod:`~pinowave.tuning.worker`: the trial loop of one worker process;
+- :mod:`~pinowave.tuning.training`: checks against the training config, the objective;
+- :mod:`~pinowave.tuning.runs`: the MLflow parent run and the child runs of the trials;
+- :mod:`~pinowave.tuning.report`: the study as paper Table A1, with the paper's numbers.
+"""
+
+from pinowave.tuning.errors import StorageError, StudyFileError, TuningError
+from pinowave.tuning.spec import StudySpec, load_study_spec
+
+__all__ = ["StorageError", "StudyFileError", "StudySpec", "TuningError", "load_study_spec"]

@@ -9,7 +9,9 @@ a :class:`TrialFailure` with a kind and a one-line reason:
 * ``out_of_memory``: the model or a batch does not fit (the paper's "-" rows);
 * ``diverged``: a loss became NaN or infinite.
 
-The worker records a failure in the trial's user attrs and goes on with the next trial.
+The worker records a failure in the trial's user attrs and goes on with the next trial. A
+problem that no trial can overcome (the data cannot be read) is a :class:`StudyCannotRun`
+instead: the worker queues the trial again and stops.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from typing import Any
 
 import optuna
 
+from pinowave.tuning.errors import TuningError
 from pinowave.tuning.spec import ParamValue, StudySpec
 
 
@@ -38,6 +41,11 @@ class TrialFailure(Exception):
         self.kind = kind
         self.reason = reason
         self.attrs = dict(attrs or {})
+
+
+class StudyCannotRun(TuningError):
+    """No trial can run (e.g. the data file is missing): the trial is queued again and the
+    worker stops, so that fixing the cause and rerunning the same command resumes the study."""
 
 
 @dataclass(frozen=True)

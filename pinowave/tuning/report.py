@@ -9,12 +9,16 @@ the paper's numbers stand beside ours.
 
 The same rows are written as Markdown, CSV and a plot of the validation SSP against the weight
 count (log x), and printed as a rich table.
+
+The "epochs" column is, as in the paper, the number of epochs trained up to the best validation
+loss (52 for the paper's selected case-A model, "minimum validation loss after 52 epochs").
 """
 
 from __future__ import annotations
 
 import csv
 import math
+import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from importlib import resources
@@ -115,8 +119,14 @@ class ReportRow:
     params: Mapping[str, Any]
     results: Mapping[str, float | int | None]
     state: str
+    kind: str = ""  # failure kind (config, out_of_memory, diverged, ...) or "pruned"
     reason: str = ""
     paper: PaperRow | None = None
+
+    def state_text(self, with_reason: bool = True) -> str:
+        """``COMPLETE``, ``FAIL (config)``, or with the reason ``FAIL (config: ...)``."""
+        detail = f"{self.kind}: {self.reason}" if with_reason and self.reason else self.kind
+        return f"{self.state} ({detail})" if detail else self.state
 
 
 @dataclass(frozen=True)
@@ -209,13 +219,12 @@ def _row(
 ) -> ReportRow:
     params = {**trial.system_attrs.get("fixed_params", {}), **trial.params}
     results = {name: trial.user_attrs.get(name) for name in RESULT_ATTRS}
-    reason = ""
+    kind, reason = "", ""
     if trial.state == TrialState.FAIL:
+        kind = trial.user_attrs.get(FAILURE_KIND_ATTR, "error")
         reason = trial.user_attrs.get(FAILURE_REASON_ATTR, "")
-        kind = trial.user_attrs.get(FAILURE_KIND_ATTR)
-        reason = f"{kind}: {reason}" if kind else reason
     elif trial.state == TrialState.PRUNED:
-        reason = trial.user_attrs.get("pruned", "")
+        kind, reason = "pruned", trial.user_attrs.get("pruned", "")
     match = None
     if paper_case:
         by_label = {label: params.get(key) for key, label in zip(keys, labels, strict=True)}
@@ -223,27 +232,31 @@ def _row(
             match = paper.get((paper_case, *(int(by_label[k]) for k in PAPER_KEYS)))
         except (KeyError, TypeError, ValueError):
             match = None
-    return ReportRow(trial.number, params, results, trial.state.name, reason, match)
+    return ReportRow(trial.number, params, results, trial.state.name, kind, reason, match)
 
 
 # -- output ------------------------------------------------------------------------------------
 
 
+def _shows_paper(report: StudyReport) -> bool:
+    return bool(report.paper_case) and any(row.paper is not None for row in report.rows)
+
+
 def table_columns(report: StudyReport) -> list[str]:
-    """Headings of the printed and Markdown tables."""
+    """Headings of the printed and Markdown tables (paper columns when a row matches)."""
     columns = ["trial", *report.parameter_labels, *(_HEADINGS[k] for k in RESULT_ATTRS), "state"]
-    if report.paper_case:
+    if _shows_paper(report):
         columns += [f"paper {_HEADINGS[k]}" for k in _PAPER_SHOWN]
     return columns
 
 
-def table_cells(report: StudyReport, row: ReportRow) -> list[str]:
+def table_cells(report: StudyReport, row: ReportRow, with_reason: bool = True) -> list[str]:
     """The formatted cells of one row, in the order of :func:`table_columns`."""
     cells = [str(row.trial) + (" *" if row.trial == report.best_trial else "")]
     cells += [_format_param(row.params.get(k)) for k in report.parameter_keys]
     cells += [_format(k, row.results.get(k)) for k in RESULT_ATTRS]
-    cells.append(row.state if not row.reason else f"{row.state} ({row.reason})")
-    if report.paper_case:
+    cells.append(row.state_text(with_reason))
+    if _shows_paper(report):
         if row.paper is None:
             cells += [""] * len(_PAPER_SHOWN)
         else:
@@ -288,7 +301,7 @@ def to_markdown(report: StudyReport) -> str:
 def write_csv(report: StudyReport, path: str | Path) -> Path:
     """Full-precision rows: parameters, results, state, reason, and the paper's results."""
     path = Path(path)
-    header = ["trial", *report.parameter_keys, *RESULT_ATTRS, "state", "reason"]
+    header = ["trial", *report.parameter_keys, *RESULT_ATTRS, "state", "failure_kind", "reason"]
     if report.paper_case:
         header += [f"paper_{k}" for k in RESULT_ATTRS]
     with path.open("w", newline="") as handle:
@@ -297,7 +310,7 @@ def write_csv(report: StudyReport, path: str | Path) -> Path:
         for row in report.rows:
             line = [row.trial, *(row.params.get(k) for k in report.parameter_keys)]
             line += [row.results.get(k) for k in RESULT_ATTRS]
-            line += [row.state, row.reason]
+            line += [row.state, row.kind, row.reason]
             if report.paper_case:
                 line += [
                     None if row.paper is None else row.paper.results.get(k) for k in RESULT_ATTRS
@@ -306,16 +319,22 @@ def write_csv(report: StudyReport, path: str | Path) -> Path:
     return path
 
 
-def rich_table(report: StudyReport) -> Any:
-    """The table as a :class:`rich.table.Table` for the terminal."""
+def print_report(report: StudyReport, console: Any = None) -> None:
+    """Print the table on the terminal (rich), failure reasons listed below it."""
+    from rich.console import Console
     from rich.table import Table
 
+    # Not a terminal (a log file, CI): wide enough for the table instead of rich's 80 columns.
+    console = console or Console(width=None if sys.stdout.isatty() else 200)
     table = Table(title=f"study {report.study_name} (* best {report.objective})")
     for column in table_columns(report):
         table.add_column(column, justify="left" if column == "state" else "right")
     for row in report.rows:
-        table.add_row(*table_cells(report, row))
-    return table
+        table.add_row(*table_cells(report, row, with_reason=False))
+    console.print(table)
+    for row in report.rows:
+        if row.reason:
+            console.print(f"trial {row.trial}: {row.kind}: {row.reason}", highlight=False)
 
 
 def plot_ssp_against_weights(

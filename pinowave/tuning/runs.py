@@ -63,7 +63,7 @@ class StudyRuns:
         experiment_name: the experiment of the training runs; the parent run joins it.
     """
 
-    def __init__(self, tracking_uri: str, experiment_name: str) -> None:
+    def __init__(self, tracking_uri: str, experiment_name: str = "pinowave") -> None:
         self.tracking_uri = tracking_uri
         self.experiment_name = experiment_name
         self.client = MlflowClient(tracking_uri=tracking_uri)
@@ -227,6 +227,16 @@ class StudyRuns:
             self.client.log_batch(
                 run_id, metrics=list(metrics), params=list(params), tags=list(tags)
             )
+
+
+def absolute_tracking_uri(tracking_uri: str) -> str:
+    """``sqlite:///mlflow.db`` made absolute, so that the study can find its runs from anywhere."""
+    prefix = "sqlite:///"
+    if tracking_uri.startswith(prefix) and not tracking_uri.startswith(prefix + "/"):
+        database = tracking_uri[len(prefix) :]
+        if database and database != ":memory:":
+            return prefix + str(Path(database).resolve())
+    return tracking_uri
 
 
 def trial_tags(study_name: str, number: int) -> dict[str, str]:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import optuna
@@ -33,6 +34,7 @@ from pinowave.tuning.spec import PRUNERS, SAMPLERS, StudySpec
 
 SPEC_ATTR = "pinowave_spec"  # study user attr: StudySpec.to_dict() of the creating study file
 PARENT_RUN_ATTR = "mlflow_parent_run_id"  # study user attr: the MLflow run of the whole study
+TRACKING_URI_ATTR = "mlflow_tracking_uri"  # study user attr: where the parent run lives
 SETUP_ATTR = "pinowave_setup_complete"  # study user attr: True once the creator is done
 # How long a joining worker waits for the creator to finish the setup before doing it itself
 # (the creator only writes a few records, so only a dead creator takes this long).
@@ -194,6 +196,38 @@ def claim_next_trial(
     if spec.sampler.is_grid:
         return None
     return study.ask()
+
+
+@dataclass(frozen=True)
+class StudyProgress:
+    """Counts of a study's trials (reruns replace the attempts they rerun)."""
+
+    finished: int
+    running: int
+    waiting: int
+    budget: int | None
+
+    @property
+    def complete(self) -> bool:
+        """No trial runs and the budget (the whole grid, for a grid study) is spent."""
+        return self.running == 0 and (self.budget is None or self.finished >= self.budget)
+
+    def describe(self) -> str:
+        total = "" if self.budget is None else f" of {self.budget}"
+        return f"{self.finished}{total} trials done, {self.running} running, {self.waiting} queued"
+
+
+def study_progress(
+    study: optuna.Study, storage: optuna.storages.BaseStorage, spec: StudySpec
+) -> StudyProgress:
+    """How far the study is."""
+    trials = final_trials(storage.get_all_trials(study_id(study, storage), deepcopy=False))
+    return StudyProgress(
+        finished=sum(t.state.is_finished() for t in trials),
+        running=sum(t.state == TrialState.RUNNING for t in trials),
+        waiting=sum(t.state == TrialState.WAITING for t in trials),
+        budget=spec.trial_budget,
+    )
 
 
 def has_pending_work(study: optuna.Study, storage: optuna.storages.BaseStorage) -> bool:

@@ -17,6 +17,9 @@ starts; it takes the same options as ``pinowave sweep`` (see :mod:`pinowave.tuni
 from __future__ import annotations
 
 import logging
+import signal
+import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable
@@ -36,7 +39,13 @@ from pinowave.tuning.liveness import (
     fail_and_requeue,
     reap_dead_trials,
 )
-from pinowave.tuning.objective import Objective, TrialContext, TrialFailure, TrialResult
+from pinowave.tuning.objective import (
+    Objective,
+    StudyCannotRun,
+    TrialContext,
+    TrialFailure,
+    TrialResult,
+)
 from pinowave.tuning.spec import StudySpec
 from pinowave.tuning.study import claim_next_trial, has_pending_work
 
@@ -75,7 +84,7 @@ def run_worker(
         study: the study, from :func:`pinowave.tuning.study.open_study`.
         storage: its storage (the same object).
         spec: the study file.
-        objective: trains one trial (:func:`pinowave.tuning.training.train_trial`).
+        objective: runs one trial (:func:`pinowave.tuning.training.train_trial`).
         parent_run_id: MLflow parent run, handed to the objective.
         after_trial: called after each trial has been recorded.
         timeout: seconds after which no new trial is started (``spec.timeout`` if ``None``).
@@ -84,6 +93,7 @@ def run_worker(
     Raises:
         UnexpectedTrialError: a trial failed for an unknown reason; it is recorded as failed,
             and this worker stops (rerun with ``--retry-failed`` after fixing the cause).
+        StudyCannotRun: no trial can run (e.g. the data is missing); the trial is queued again.
         KeyboardInterrupt: Ctrl-C or SIGTERM; the running trial is queued again first.
     """
     identity = identity or WorkerIdentity.current()
@@ -141,9 +151,15 @@ def run_trial(
         }
         log.warning("trial %d failed (%s): %s", trial.number, failure.kind, failure.reason)
         state = _tell(study, trial, TrialState.FAIL, attrs=attrs)
+    except StudyCannotRun as error:
+        fail_and_requeue(study, storage, storage.get_trial(trial._trial_id), str(error), None)
+        raise
     except (KeyboardInterrupt, SystemExit):
         # Lightning turns Ctrl-C during fit into SystemExit(1); either way, the trial was cut
-        # off by the user, not by its configuration: queue it again and stop this worker.
+        # off by the user, not by its configuration: queue it again and stop this worker,
+        # without letting a second Ctrl-C cut the re-queueing short.
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
         fail_and_requeue(
             study, storage, storage.get_trial(trial._trial_id), "stopped by the user", None
         )
@@ -189,3 +205,9 @@ def _tell(
 def _first_line(text: str) -> str:
     lines = text.strip().splitlines()
     return lines[0] if lines else ""
+
+
+if __name__ == "__main__":
+    from pinowave.tuning.cli import worker_main
+
+    sys.exit(worker_main())
