@@ -7,6 +7,7 @@ import torch
 
 from pinowave.physics.constants import GRAVITY, PhysicsInputError
 from pinowave.physics.dispersion import angular_frequency
+from pinowave.physics.hosm import simulate
 from pinowave.physics.regions import central_slices
 from pinowave.physics.residuals import fsbc_residuals, linear_potential
 from pinowave.physics.spectrum import linear_sea_state
@@ -199,3 +200,66 @@ def test_fsbc_residuals_reject_bad_input():
         fsbc_residuals(field, field, dx=1.0, dt=-0.2, depth=10.0)
     with pytest.raises(PhysicsInputError, match="order must be an int >= 1"):
         fsbc_residuals(field, field, dx=1.0, dt=0.2, depth=10.0, order=0)
+
+
+# --------------------------------------------------------------------------------------------
+# fsbc_residuals on nonlinear HOSM simulations (the data the loss will see)
+# --------------------------------------------------------------------------------------------
+
+PAPER_DOMAIN, PAPER_POINTS, SAVED_POINTS, DEPTH, PEAK_WAVELENGTH, DT = 2000.0, 512, 500, 500.0, 150.0, 0.2
+STEEPNESSES = (0.05, 0.10)
+
+
+@pytest.fixture(scope="module")
+def simulated_seas():
+    """Paper-like seas (50 s instead of 100 s): 2000 m periodic, 512 points, 500 saved."""
+    dx = PAPER_DOMAIN / PAPER_POINTS
+    eta0, phis0 = linear_sea_state(
+        PEAK_WAVELENGTH, list(STEEPNESSES), nx=PAPER_POINTS, dx=dx, depth=DEPTH, seed=[7, 7]
+    )
+    t_out = DT * torch.arange(250, dtype=torch.float64)
+    # Thousands of small FFTs: on a shared CPU, intra-op threads spin and cost 30x the time.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        eta, phis = simulate(eta0, phis0, dx=dx, depth=DEPTH, order=4, t_out=t_out)
+    finally:
+        torch.set_num_threads(threads)
+    return eta, phis, dx
+
+
+def normalised_mean_squares(eta_saved, phis_saved, dx, n_norm, order=4):
+    """Mean squared residuals on the central region divided by n_norm [m^2]."""
+    kinematic, dynamic = fsbc_residuals(eta_saved, phis_saved, dx=dx, dt=DT, depth=DEPTH, order=order)
+    return central(kinematic).square().mean().item() / n_norm, central(dynamic).square().mean().item() / n_norm
+
+
+@pytest.mark.parametrize("sea", [0, 1], ids=[f"eps={s}" for s in STEEPNESSES])
+def test_simulated_sea_satisfies_the_surface_conditions_far_better_than_perturbed_fields(simulated_seas, sea):
+    eta_full, phis_full, dx = (v[sea] if isinstance(v, torch.Tensor) else v for v in simulated_seas)
+    eta, phis = eta_full[:SAVED_POINTS], phis_full[:SAVED_POINTS]
+    quarter_wavelength = round(PEAK_WAVELENGTH / 4 / dx)
+    shifted = torch.roll(eta_full, quarter_wavelength, dims=0)[:SAVED_POINTS]
+    # One normalisation for all, as N_norm comes from the measurements, not the prediction.
+    n_norm = central(eta).square().mean().item()
+    results = {
+        "true eta, true phis": normalised_mean_squares(eta, phis, dx, n_norm),
+        "true eta, true phis, M=1": normalised_mean_squares(eta, phis, dx, n_norm, order=1),
+        "true eta, linear phis": normalised_mean_squares(eta, linear_potential(eta, dx=dx, depth=DEPTH), dx, n_norm),
+        "eta shifted Lp/4": normalised_mean_squares(shifted, phis, dx, n_norm),
+        "eta x2": normalised_mean_squares(2 * eta, phis, dx, n_norm),
+        "eta x2, phis x2": normalised_mean_squares(2 * eta, 2 * phis, dx, n_norm),
+    }
+    print(f"\neps = {STEEPNESSES[sea]}: mean squared residual / mean(eta_true^2) on the central region")
+    for name, (kinematic, dynamic) in results.items():
+        print(f"  {name:26s} kinematic {kinematic:.3e} 1/s^2   dynamic {dynamic:.3e} m^2/s^4")
+    true, linear = results["true eta, true phis"], results["true eta, linear phis"]
+    for term in (0, 1):
+        for perturbed in ("eta shifted Lp/4", "eta x2"):
+            assert results[perturbed][term] > 100 * true[term]
+            assert results[perturbed][term] > 20 * linear[term]
+        # Doubling both fields keeps the linear terms balanced: what is left are the nonlinear
+        # terms, which the residual resolves well above its error.
+        assert results["eta x2, phis x2"][term] > 20 * true[term]
+    # The HOSM series beyond linear theory is needed to balance the kinematic condition.
+    assert results["true eta, true phis, M=1"][0] > 5 * true[0]
