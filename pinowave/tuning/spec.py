@@ -427,7 +427,7 @@ def _parameter(key: Any, item: Any, where: str) -> ParameterSpec:
     )
     unknown = sorted(set(item) - allowed)
     if unknown:
-        raise StudyFileError(f"{name}: {unknown[0]!r} does not apply to a {kind} parameter")
+        raise StudyFileError(f"{name}: {unknown[0]!r} does not apply to {kind} parameters")
 
     if kind == "categorical":
         choices = item.get("choices")

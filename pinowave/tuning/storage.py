@@ -123,10 +123,13 @@ def _open_database(url: str) -> optuna.storages.BaseStorage:
         try:
             rdb = optuna.storages.RDBStorage(url, engine_kwargs={"connect_args": connect_args})
             break
-        except sqlalchemy.exc.OperationalError as error:
-            # Two workers opening a new database at once both create its tables; the slower
-            # one finds them already there and only needs to open it again.
-            if "already exists" not in str(error) or attempt == _CREATE_ATTEMPTS - 1:
+        except (sqlalchemy.exc.OperationalError, sqlalchemy.exc.IntegrityError) as error:
+            # Two workers opening a new database at once both create its tables (and stamp
+            # its schema version); the slower one only needs to open it again.
+            creation_race = isinstance(error, sqlalchemy.exc.IntegrityError) or (
+                "already exists" in str(error)
+            )
+            if not creation_race or attempt == _CREATE_ATTEMPTS - 1:
                 raise StorageError(
                     f"storage {redact(url)}: cannot connect ({_reason(error)})"
                 ) from None
