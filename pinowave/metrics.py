@@ -21,7 +21,7 @@ from torchmetrics import Metric
 
 from pinowave.physics.regions import central_slices
 
-__all__ = ["MetricInputError", "SSP", "ssp"]
+__all__ = ["SSP", "MetricInputError", "ssp"]
 
 
 class MetricInputError(ValueError):
@@ -44,7 +44,9 @@ def _check_pair(pred: Tensor, ref: Tensor) -> None:
             f"ssp: fields need at least 2 dimensions (..., nx, nt), got shape {tuple(pred.shape)}"
         )
     if not (pred.is_floating_point() or pred.is_complex()):
-        raise MetricInputError(f"ssp: fields must be floating point, got dtype {pred.dtype}")
+        raise MetricInputError(
+            f"ssp: fields must be floating point, got dtype {pred.dtype}"
+        )
 
 
 def ssp(pred: Tensor, ref: Tensor) -> Tensor:
@@ -65,7 +67,9 @@ def ssp(pred: Tensor, ref: Tensor) -> Tensor:
     _check_pair(pred, ref)
     dims = (-2, -1)
     difference = torch.linalg.vector_norm(pred - ref, dim=dims)
-    scale = torch.linalg.vector_norm(pred, dim=dims) + torch.linalg.vector_norm(ref, dim=dims)
+    scale = torch.linalg.vector_norm(pred, dim=dims) + torch.linalg.vector_norm(
+        ref, dim=dims
+    )
     both_zero = scale == 0
     # The safe denominator keeps the 0/0 branch finite so that autograd through torch.where
     # does not produce NaN gradients for the other samples.
@@ -109,7 +113,9 @@ class SSP(Metric):
         zero = torch.tensor(0.0, dtype=torch.float64)
         self.add_state("ssp_sum", default=zero.clone(), dist_reduce_fx="sum")
         self.add_state("ssp_squared_sum", default=zero.clone(), dist_reduce_fx="sum")
-        self.add_state("count", default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
+        self.add_state(
+            "count", default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum"
+        )
 
     def update(self, pred: Tensor, ref: Tensor) -> None:
         """Add the SSPs of a batch of fields.
@@ -151,5 +157,7 @@ class SSP(Metric):
             mean = self.ssp_sum / count
             # The clamp removes the tiny negative values that round-off can leave when all
             # samples have the same SSP.
-            sum_of_squared_deviations = (self.ssp_squared_sum - count * mean.square()).clamp_min(0.0)
+            sum_of_squared_deviations = (
+                self.ssp_squared_sum - count * mean.square()
+            ).clamp_min(0.0)
             return sum_of_squared_deviations / (count - 1.0 if unbiased else count)

@@ -2,7 +2,6 @@
 
 import math
 
-import numpy as np
 import pytest
 import torch
 
@@ -22,14 +21,20 @@ def linear_sea(steepness=0.06, seed=0, nx=NX, nt=NT):
     eta0, _ = linear_sea_state(90.0, steepness, nx=nx, dx=DX, depth=DEPTH, seed=seed)
     omega = angular_frequency(wavenumbers(nx, DX, dtype=torch.float64), DEPTH)
     t = torch.arange(nt, dtype=torch.float64) * DT
-    modes = torch.fft.rfft(eta0, dim=-1).unsqueeze(-1) * torch.exp(-1j * omega[:, None] * t)
+    modes = torch.fft.rfft(eta0, dim=-1).unsqueeze(-1) * torch.exp(
+        -1j * omega[:, None] * t
+    )
     return torch.fft.irfft(modes, n=nx, dim=-2)
 
 
 def central_numpy(field):
     """The paper's central region, written out independently of the code."""
     nx, nt = field.shape[-2:]
-    return field[..., math.floor(0.25 * nx) : nx - math.floor(0.25 * nx), math.floor(0.04 * nt) : nt - math.floor(0.04 * nt)]
+    return field[
+        ...,
+        math.floor(0.25 * nx) : nx - math.floor(0.25 * nx),
+        math.floor(0.04 * nt) : nt - math.floor(0.04 * nt),
+    ]
 
 
 @pytest.fixture
@@ -41,24 +46,44 @@ def sample():
 def test_terms_follow_the_corrected_paper_equations(sample):
     eta_true, eta_cal = sample
     generator = torch.Generator().manual_seed(0)
-    eta = eta_true + 0.1 * torch.randn(eta_true.shape, generator=generator, dtype=torch.float64)
+    eta = eta_true + 0.1 * torch.randn(
+        eta_true.shape, generator=generator, dtype=torch.float64
+    )
     terms = PINOLoss(DX, DT, DEPTH)(eta, eta_cal, SENSORS)
     assert set(terms) == set(LOSS_TERMS) and all(v.ndim == 0 for v in terms.values())
 
     # Independent transcription (numpy) of paper Eqs. 13-18 with the corrected residuals.
-    kinematic, dynamic = (r.numpy() for r in fsbc_residuals(eta, linear_potential(eta, dx=DX, depth=DEPTH), dx=DX, dt=DT, depth=DEPTH))
+    kinematic, dynamic = (
+        r.numpy()
+        for r in fsbc_residuals(
+            eta, linear_potential(eta, dx=DX, depth=DEPTH), dx=DX, dt=DT, depth=DEPTH
+        )
+    )
     eta_np = eta.numpy()
     cal_np = eta_cal.numpy()[..., 3 : NT - 3]  # floor(0.04 * 75) = 3
     n_norm = (cal_np**2).mean(axis=(1, 2))
     expected = {
-        "sensor": ((eta_np[:, SENSORS.numpy(), 3 : NT - 3] - cal_np) ** 2).mean(axis=(1, 2)) / n_norm,
+        "sensor": ((eta_np[:, SENSORS.numpy(), 3 : NT - 3] - cal_np) ** 2).mean(
+            axis=(1, 2)
+        )
+        / n_norm,
         "kinematic": (central_numpy(kinematic) ** 2).mean(axis=(1, 2)) / n_norm,
         "dynamic": (central_numpy(dynamic) ** 2).mean(axis=(1, 2)) / n_norm,
-        "regularization": (cal_np.reshape(2, -1).std(axis=1, ddof=1) - central_numpy(eta_np).reshape(2, -1).std(axis=1, ddof=1)) ** 2 / n_norm,
+        "regularization": (
+            cal_np.reshape(2, -1).std(axis=1, ddof=1)
+            - central_numpy(eta_np).reshape(2, -1).std(axis=1, ddof=1)
+        )
+        ** 2
+        / n_norm,
     }
     for name, per_sample in expected.items():
         assert terms[name].item() == pytest.approx(per_sample.mean(), rel=1e-10)
-    total = expected["sensor"] + expected["kinematic"] + expected["dynamic"] + 0.25 * expected["regularization"]
+    total = (
+        expected["sensor"]
+        + expected["kinematic"]
+        + expected["dynamic"]
+        + 0.25 * expected["regularization"]
+    )
     assert terms["loss"].item() == pytest.approx(total.mean(), rel=1e-10)
 
 
@@ -67,33 +92,48 @@ def test_sensor_term_of_an_offset_is_offset_squared_over_n_norm(sample):
     offset = 0.3
     terms = PINOLoss(DX, DT, DEPTH)(eta_true + offset, eta_cal, SENSORS)
     n_norm = eta_cal[..., 3 : NT - 3].square().mean(dim=(1, 2))
-    assert terms["sensor"].item() == pytest.approx((offset**2 / n_norm).mean().item(), rel=1e-12)
+    assert terms["sensor"].item() == pytest.approx(
+        (offset**2 / n_norm).mean().item(), rel=1e-12
+    )
     # The truth fits its own sensors exactly; a constant offset leaves the spread unchanged.
     truth_terms = PINOLoss(DX, DT, DEPTH)(eta_true, eta_cal, SENSORS)
     assert truth_terms["sensor"].item() == 0.0
-    assert terms["regularization"].item() == pytest.approx(truth_terms["regularization"].item(), rel=1e-10)
+    assert terms["regularization"].item() == pytest.approx(
+        truth_terms["regularization"].item(), rel=1e-10
+    )
 
 
 def test_weights_scale_their_terms_only(sample):
     eta_true, eta_cal = sample
     eta = 1.3 * eta_true
     plain = PINOLoss(DX, DT, DEPTH)(eta, eta_cal, SENSORS)
-    weights = {"sensor_weight": 2.0, "kinematic_weight": 0.5, "dynamic_weight": 0.0, "regularization_weight": 3.0}
+    weights = {
+        "sensor_weight": 2.0,
+        "kinematic_weight": 0.5,
+        "dynamic_weight": 0.0,
+        "regularization_weight": 3.0,
+    }
     weighted = PINOLoss(DX, DT, DEPTH, **weights)(eta, eta_cal, SENSORS)
     for name in ("sensor", "kinematic", "dynamic", "regularization"):
         torch.testing.assert_close(weighted[name], plain[name])
-    expected = 2.0 * plain["sensor"] + 0.5 * plain["kinematic"] + 3.0 * plain["regularization"]
+    expected = (
+        2.0 * plain["sensor"] + 0.5 * plain["kinematic"] + 3.0 * plain["regularization"]
+    )
     torch.testing.assert_close(weighted["loss"], expected)
 
 
-def test_normalisation_makes_data_terms_amplitude_independent_and_batch_is_a_mean(sample):
+def test_normalisation_makes_data_terms_amplitude_independent_and_batch_is_a_mean(
+    sample,
+):
     eta_true, eta_cal = sample
     loss_fn = PINOLoss(DX, DT, DEPTH)
     eta = eta_true + 0.05
     batch = loss_fn(eta, eta_cal, SENSORS)
     singles = [loss_fn(eta[i : i + 1], eta_cal[i : i + 1], SENSORS) for i in range(2)]
     for name in LOSS_TERMS:
-        torch.testing.assert_close(batch[name], 0.5 * (singles[0][name] + singles[1][name]))
+        torch.testing.assert_close(
+            batch[name], 0.5 * (singles[0][name] + singles[1][name])
+        )
     louder = loss_fn(4.0 * eta, 4.0 * eta_cal, SENSORS)
     torch.testing.assert_close(louder["sensor"], batch["sensor"])
     torch.testing.assert_close(louder["regularization"], batch["regularization"])
@@ -109,7 +149,10 @@ def test_sensor_data_outside_the_central_time_window_is_ignored(sample):
     for name, value in loss_fn(eta, eta_cal, SENSORS).items():
         torch.testing.assert_close(loss_fn(eta, altered, SENSORS)[name], value)
     altered[..., 3] += 5.0  # first step inside the window
-    assert loss_fn(eta, altered, SENSORS)["sensor"] > loss_fn(eta, eta_cal, SENSORS)["sensor"]
+    assert (
+        loss_fn(eta, altered, SENSORS)["sensor"]
+        > loss_fn(eta, eta_cal, SENSORS)["sensor"]
+    )
 
 
 def test_radar_case_one_calibration_buoy_and_per_sample_indices(sample):
@@ -121,13 +164,19 @@ def test_radar_case_one_calibration_buoy_and_per_sample_indices(sample):
     per_sample = loss_fn(1.1 * eta_true, eta_cal, torch.tensor([[middle], [middle]]))
     for name in LOSS_TERMS:
         torch.testing.assert_close(per_sample[name], shared[name])
-    assert shared["sensor"].item() == pytest.approx(0.01, rel=1e-12)  # (1.1 - 1)^2 eta^2 / eta^2
+    assert shared["sensor"].item() == pytest.approx(
+        0.01, rel=1e-12
+    )  # (1.1 - 1)^2 eta^2 / eta^2
 
 
 def test_return_fields_gives_the_linear_potential_and_residual_fields(sample):
     eta_true, eta_cal = sample
-    terms, fields = PINOLoss(DX, DT, DEPTH)(eta_true, eta_cal, SENSORS, return_fields=True)
-    torch.testing.assert_close(fields["phis"], linear_potential(eta_true, dx=DX, depth=DEPTH))
+    terms, fields = PINOLoss(DX, DT, DEPTH)(
+        eta_true, eta_cal, SENSORS, return_fields=True
+    )
+    torch.testing.assert_close(
+        fields["phis"], linear_potential(eta_true, dx=DX, depth=DEPTH)
+    )
     assert fields["kinematic"].shape == fields["dynamic"].shape == eta_true.shape
     assert terms.keys() == set(LOSS_TERMS)
 
@@ -141,7 +190,9 @@ def test_float32_and_gradients(sample):
     assert torch.isfinite(eta.grad).all() and eta.grad.abs().sum() > 0
     reference = PINOLoss(DX, DT, DEPTH)(1.2 * eta_true, eta_cal, SENSORS)
     for name in LOSS_TERMS:
-        assert terms[name].item() == pytest.approx(reference[name].item(), rel=1e-3, abs=1e-9)
+        assert terms[name].item() == pytest.approx(
+            reference[name].item(), rel=1e-3, abs=1e-9
+        )
 
 
 def test_adam_steps_lower_every_term():
@@ -152,17 +203,28 @@ def test_adam_steps_lower_every_term():
     generator = torch.Generator().manual_seed(1)
     x = torch.arange(64, dtype=torch.float64)[:, None]
     # A smooth, wave-like perturbation (mostly not a free wave) plus noise.
-    perturbation = 0.3 * torch.cos(2 * math.pi * x / 20.0 + 0.7) + 0.1 * torch.randn(1, 64, 50, generator=generator, dtype=torch.float64)
+    perturbation = 0.3 * torch.cos(2 * math.pi * x / 20.0 + 0.7) + 0.1 * torch.randn(
+        1, 64, 50, generator=generator, dtype=torch.float64
+    )
     eta = torch.nn.Parameter(eta_true * 1.4 + perturbation)
     loss_fn = PINOLoss(DX, DT, DEPTH)
-    before = {name: value.item() for name, value in loss_fn(eta, eta_cal, sensors).items()}
+    before = {
+        name: value.item() for name, value in loss_fn(eta, eta_cal, sensors).items()
+    }
     optimiser = torch.optim.Adam([eta], lr=0.01)
     for _ in range(20):
         optimiser.zero_grad()
         loss_fn(eta, eta_cal, sensors)["loss"].backward()
         optimiser.step()
-    after = {name: value.item() for name, value in loss_fn(eta, eta_cal, sensors).items()}
-    print("\n" + "\n".join(f"{name}: {before[name]:.4g} -> {after[name]:.4g}" for name in LOSS_TERMS))
+    after = {
+        name: value.item() for name, value in loss_fn(eta, eta_cal, sensors).items()
+    }
+    print(
+        "\n"
+        + "\n".join(
+            f"{name}: {before[name]:.4g} -> {after[name]:.4g}" for name in LOSS_TERMS
+        )
+    )
     for name in LOSS_TERMS:
         assert after[name] < before[name], name
 
@@ -170,10 +232,20 @@ def test_adam_steps_lower_every_term():
 @pytest.mark.parametrize(
     ("eta_shape", "cal_shape", "indices", "message"),
     [
-        ((2, 16, 10), (2, 3, 9), [1, 2, 3], r"eta_cal must have shape \(batch=2, n_sensors >= 1, nt=10\)"),
+        (
+            (2, 16, 10),
+            (2, 3, 9),
+            [1, 2, 3],
+            r"eta_cal must have shape \(batch=2, n_sensors >= 1, nt=10\)",
+        ),
         ((2, 16, 10), (1, 3, 10), [1, 2, 3], "eta_cal must have shape"),
         ((16, 10), (3, 10), [1, 2, 3], r"eta must have shape \(batch, nx, nt\)"),
-        ((2, 16, 10), (2, 3, 10), [1, 2], r"sensor_indices must have shape \(3,\) or \(2, 3\)"),
+        (
+            (2, 16, 10),
+            (2, 3, 10),
+            [1, 2],
+            r"sensor_indices must have shape \(3,\) or \(2, 3\)",
+        ),
         ((2, 16, 10), (2, 3, 10), [1, 2, 16], r"must lie in \[0, nx=16\)"),
         ((2, 16, 10), (2, 3, 10), [-1, 2, 3], r"must lie in \[0, nx=16\)"),
         ((2, 16, 10), (2, 3, 10), [1.0, 2.0, 3.0], "sensor_indices must be integers"),
@@ -188,8 +260,12 @@ def test_zero_calibration_series_and_bad_settings_are_rejected():
     with pytest.raises(LossInputError, match="N_norm"):
         PINOLoss(DX, DT, DEPTH)(torch.ones(1, 16, 10), torch.zeros(1, 1, 10), [8])
     with pytest.raises(LossInputError, match="eta_cal must have the dtype"):
-        PINOLoss(DX, DT, DEPTH)(torch.ones(1, 16, 10), torch.ones(1, 1, 10, dtype=torch.float64), [8])
-    with pytest.raises(LossInputError, match="regularization_weight must be a non-negative float"):
+        PINOLoss(DX, DT, DEPTH)(
+            torch.ones(1, 16, 10), torch.ones(1, 1, 10, dtype=torch.float64), [8]
+        )
+    with pytest.raises(
+        LossInputError, match="regularization_weight must be a non-negative float"
+    ):
         PINOLoss(DX, DT, DEPTH, regularization_weight=-0.25)
     with pytest.raises(LossInputError, match="dt must be a positive float"):
         PINOLoss(DX, 0.0, DEPTH)

@@ -5,7 +5,9 @@ import math
 import numpy as np
 import pytest
 import torch
-from ssp.numpy import ssp as package_ssp  # independent implementation (PyPI surface-similarity-parameter)
+from ssp.numpy import (
+    ssp as package_ssp,  # independent implementation (PyPI surface-similarity-parameter)
+)
 
 from pinowave.metrics import SSP, MetricInputError, ssp
 
@@ -27,7 +29,9 @@ def central(field: torch.Tensor) -> torch.Tensor:
 def pair() -> tuple[torch.Tensor, torch.Tensor]:
     generator = torch.Generator().manual_seed(1)
     truth = torch.randn(12, 40, 50, generator=generator, dtype=torch.float64)
-    prediction = truth + 0.3 * torch.randn(12, 40, 50, generator=generator, dtype=torch.float64)
+    prediction = truth + 0.3 * torch.randn(
+        12, 40, 50, generator=generator, dtype=torch.float64
+    )
     return prediction, truth
 
 
@@ -39,7 +43,9 @@ def test_ssp_matches_package_and_fourier_definition(shape):
     b = a + rng.standard_normal(shape)
     ours = ssp(torch.from_numpy(a), torch.from_numpy(b)).numpy()
     np.testing.assert_allclose(ours, package_ssp(a, b, batched=True), rtol=1e-12)
-    np.testing.assert_allclose(ours, [fourier_ssp(x, y) for x, y in zip(a, b)], rtol=1e-12)
+    np.testing.assert_allclose(
+        ours, [fourier_ssp(x, y) for x, y in zip(a, b)], rtol=1e-12
+    )
 
 
 def test_ssp_float32_close_to_float64():
@@ -66,7 +72,9 @@ def test_ssp_limits(pair):
 def test_ssp_is_symmetric_and_scale_invariant(pair):
     prediction, truth = pair
     torch.testing.assert_close(ssp(prediction, truth), ssp(truth, prediction))
-    torch.testing.assert_close(ssp(7.5 * prediction, 7.5 * truth), ssp(prediction, truth))
+    torch.testing.assert_close(
+        ssp(7.5 * prediction, 7.5 * truth), ssp(prediction, truth)
+    )
 
 
 def test_ssp_batched_over_any_leading_dims(pair):
@@ -81,7 +89,9 @@ def test_ssp_batched_over_any_leading_dims(pair):
 def test_ssp_gradient_and_zero_case_are_finite():
     generator = torch.Generator().manual_seed(3)
     truth = torch.randn(2, 5, 6, generator=generator, dtype=torch.float64)
-    prediction = torch.randn(2, 5, 6, generator=generator, dtype=torch.float64, requires_grad=True)
+    prediction = torch.randn(
+        2, 5, 6, generator=generator, dtype=torch.float64, requires_grad=True
+    )
     assert torch.autograd.gradcheck(lambda p: ssp(p, truth), (prediction,))
     both_zero = torch.zeros(2, 5, 6, dtype=torch.float64, requires_grad=True)
     ssp(both_zero, torch.zeros(2, 5, 6, dtype=torch.float64)).sum().backward()
@@ -111,7 +121,9 @@ def test_metric_equals_mean_over_samples_in_any_chunking(pair, chunks):
         metric.update(p, t)
     torch.testing.assert_close(metric.compute(), expected.mean())
     torch.testing.assert_close(metric.variance(), expected.var(correction=0))
-    torch.testing.assert_close(metric.variance(unbiased=True), expected.var(correction=1))
+    torch.testing.assert_close(
+        metric.variance(unbiased=True), expected.var(correction=1)
+    )
 
 
 def test_metric_on_whole_fields_when_central_region_disabled(pair):
@@ -120,10 +132,14 @@ def test_metric_on_whole_fields_when_central_region_disabled(pair):
     metric.update(prediction, truth)
     torch.testing.assert_close(metric.compute(), ssp(prediction, truth).mean())
     # The central cut changes the result, so the option is not a no-op.
-    assert not torch.isclose(metric.compute(), ssp(central(prediction), central(truth)).mean())
+    assert not torch.isclose(
+        metric.compute(), ssp(central(prediction), central(truth)).mean()
+    )
 
 
-@pytest.mark.filterwarnings("ignore:The ``compute`` method of metric SSP was called before")
+@pytest.mark.filterwarnings(
+    "ignore:The ``compute`` method of metric SSP was called before"
+)
 def test_metric_two_process_reduction_is_exact(pair):
     """Each 'process' sees half the samples; DDP sums every state, as declared."""
     prediction, truth = pair
@@ -147,10 +163,14 @@ def test_metric_reset_and_forward(pair):
     prediction, truth = pair
     metric = SSP()
     batch_value = metric(prediction[:4], truth[:4])
-    torch.testing.assert_close(batch_value, ssp(central(prediction[:4]), central(truth[:4])).mean())
+    torch.testing.assert_close(
+        batch_value, ssp(central(prediction[:4]), central(truth[:4])).mean()
+    )
     metric.reset()
     metric.update(prediction[4:], truth[4:])
-    torch.testing.assert_close(metric.compute(), ssp(central(prediction[4:]), central(truth[4:])).mean())
+    torch.testing.assert_close(
+        metric.compute(), ssp(central(prediction[4:]), central(truth[4:])).mean()
+    )
 
 
 def test_metric_rejects_mismatched_batches():

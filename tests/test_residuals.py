@@ -48,39 +48,56 @@ def test_linear_potential_of_a_periodic_wave_is_exact(depth):
     k, x, t, dx, _ = periodic_wave_grid(5, 100, 7, 1, depth)
     eta, phis_exact = travelling_wave(0.8, k, depth, x, t, phase=0.4)
     phis = linear_potential(eta, dx=dx, depth=depth, window_alpha=0.0)
-    torch.testing.assert_close(phis, phis_exact, rtol=0, atol=1e-12 * phis_exact.abs().max().item())
+    torch.testing.assert_close(
+        phis, phis_exact, rtol=0, atol=1e-12 * phis_exact.abs().max().item()
+    )
 
 
 def test_linear_potential_satisfies_the_linear_kinematic_condition_for_waves_towards_plus_x():
     depth, amplitude = 40.0, 0.5
-    k, x, t, dx, dt = periodic_wave_grid(4, 64, 64, 2, depth)
+    k, x, t, dx, _ = periodic_wave_grid(4, 64, 64, 2, depth)
     omega = angular_frequency(k, depth)
     eta, _ = travelling_wave(amplitude, k, depth, x, t)
     phis = linear_potential(eta, dx=dx, depth=depth, window_alpha=0.0)
     # One mode: Phi^s_z = k tanh(kd) Phi^s must equal eta_t = a omega sin(kx - omega t).
     eta_t = amplitude * omega * torch.sin(k * x[:, None] - omega * t[None, :])
-    torch.testing.assert_close(k * math.tanh(k * depth) * phis, eta_t, rtol=0, atol=1e-12)
+    torch.testing.assert_close(
+        k * math.tanh(k * depth) * phis, eta_t, rtol=0, atol=1e-12
+    )
     # A wave travelling towards -x gets the potential of the opposite sign (wrong direction).
     eta_left, phis_left = travelling_wave(0.5, k, depth, x, t, direction=-1.0)
-    torch.testing.assert_close(linear_potential(eta_left, dx=dx, depth=depth, window_alpha=0.0), -phis_left)
+    torch.testing.assert_close(
+        linear_potential(eta_left, dx=dx, depth=depth, window_alpha=0.0), -phis_left
+    )
 
 
 def test_linear_potential_matches_the_linear_sea_state():
     nx, dx, depth = 256, 4.0, 200.0
     eta, phis = linear_sea_state(120.0, 0.08, nx=nx, dx=dx, depth=depth, seed=[3, 4])
     derived = linear_potential(eta, dx=dx, depth=depth, dim=-1, window_alpha=0.0)
-    torch.testing.assert_close(derived, phis, rtol=0, atol=1e-12 * phis.abs().max().item())
+    torch.testing.assert_close(
+        derived, phis, rtol=0, atol=1e-12 * phis.abs().max().item()
+    )
 
 
 def test_linear_potential_any_x_axis_batch_and_dtype():
     generator = torch.Generator().manual_seed(0)
     eta = torch.randn(2, 3, 40, 30, generator=generator, dtype=torch.float64)
     along_x = linear_potential(eta, dx=2.0, depth=60.0)
-    torch.testing.assert_close(linear_potential(eta.transpose(-1, -2), dx=2.0, depth=60.0, dim=-1).transpose(-1, -2), along_x)
-    torch.testing.assert_close(linear_potential(eta[1, 2], dx=2.0, depth=60.0), along_x[1, 2])
+    torch.testing.assert_close(
+        linear_potential(eta.transpose(-1, -2), dx=2.0, depth=60.0, dim=-1).transpose(
+            -1, -2
+        ),
+        along_x,
+    )
+    torch.testing.assert_close(
+        linear_potential(eta[1, 2], dx=2.0, depth=60.0), along_x[1, 2]
+    )
     single = linear_potential(eta.float(), dx=2.0, depth=60.0)
     assert single.dtype == torch.float32
-    torch.testing.assert_close(single.double(), along_x, rtol=1e-4, atol=1e-4 * along_x.abs().max().item())
+    torch.testing.assert_close(
+        single.double(), along_x, rtol=1e-4, atol=1e-4 * along_x.abs().max().item()
+    )
 
 
 def test_linear_potential_taper_error_is_a_smooth_trend_with_small_slope():
@@ -96,20 +113,26 @@ def test_linear_potential_taper_error_is_a_smooth_trend_with_small_slope():
     error = (linear_potential(eta, dx=dx, depth=depth) - phis_exact)[125:375, 0]
     amplitude = phis_exact.abs().max().item()
     slope_error = (error[1:] - error[:-1]).abs().max().item() / dx
-    print(f"\ntapered linear potential: max error {error.abs().max().item() / amplitude:.3f} of the amplitude, "
-          f"slope error {slope_error / (k * amplitude):.4f} of the velocity amplitude")
+    print(
+        f"\ntapered linear potential: max error {error.abs().max().item() / amplitude:.3f} of the amplitude, "
+        f"slope error {slope_error / (k * amplitude):.4f} of the velocity amplitude"
+    )
     assert error.abs().max().item() < 0.2 * amplitude
     assert slope_error < 0.02 * k * amplitude
 
 
 def test_linear_potential_rejects_bad_input():
-    with pytest.raises(PhysicsInputError, match="eta must be a float32 or float64 tensor"):
+    with pytest.raises(
+        PhysicsInputError, match="eta must be a float32 or float64 tensor"
+    ):
         linear_potential(torch.zeros(4, 4, dtype=torch.long), dx=1.0, depth=10.0)
     with pytest.raises(PhysicsInputError, match="dim 2 out of range"):
         linear_potential(torch.zeros(4, 4), dx=1.0, depth=10.0, dim=2)
     with pytest.raises(PhysicsInputError, match="dx must be a positive finite float"):
         linear_potential(torch.zeros(4, 4), dx=0.0, depth=10.0)
-    with pytest.raises(PhysicsInputError, match="depth must be a positive float or math.inf"):
+    with pytest.raises(
+        PhysicsInputError, match="depth must be a positive float or math.inf"
+    ):
         linear_potential(torch.zeros(4, 4), dx=1.0, depth=-1.0)
 
 
@@ -137,9 +160,15 @@ def test_linear_wave_residuals_are_the_second_order_terms(depth):
             a = steepness / k
             b = a * GRAVITY / omega
             eta, phis = travelling_wave(a, k, depth, x, t)
-            kinematic, dynamic = fsbc_residuals(eta, phis, dx=dx, dt=dt, depth=depth, order=order, window_alpha=0.0)
+            kinematic, dynamic = fsbc_residuals(
+                eta, phis, dx=dx, dt=dt, depth=depth, order=order, window_alpha=0.0
+            )
             expected_kinematic = -a * b * k**2 * (1 - t1 * t2) * torch.sin(2 * theta)
-            expected_dynamic = 0.5 * (b * k) ** 2 * (torch.cos(theta) ** 2 - t1**2 * torch.sin(theta) ** 2)
+            expected_dynamic = (
+                0.5
+                * (b * k) ** 2
+                * (torch.cos(theta) ** 2 - t1**2 * torch.sin(theta) ** 2)
+            )
             # What is left is third order: ka times the second-order scales.
             tolerance = 3 * steepness * max(a * b * k**2, (b * k) ** 2)
             assert (kinematic - expected_kinematic).abs().max().item() < tolerance
@@ -148,7 +177,9 @@ def test_linear_wave_residuals_are_the_second_order_terms(depth):
     # omega, g eta ~ g a) the residual is only the O(ka) nonlinear products.
     steepness = 1e-6
     eta, phis = travelling_wave(steepness / k, k, depth, x, t)
-    kinematic, dynamic = fsbc_residuals(eta, phis, dx=dx, dt=dt, depth=depth, order=1, window_alpha=0.0)
+    kinematic, dynamic = fsbc_residuals(
+        eta, phis, dx=dx, dt=dt, depth=depth, order=1, window_alpha=0.0
+    )
     assert kinematic.abs().max().item() < 2 * steepness * (steepness / k * omega)
     assert dynamic.abs().max().item() < 2 * steepness * (GRAVITY * steepness / k)
 
@@ -164,7 +195,9 @@ def test_linear_wave_residuals_are_small_with_tapers_on_a_nonperiodic_window():
     kinematic, dynamic = fsbc_residuals(eta, phis, dx=3.90625, dt=0.2, depth=depth)
     kinematic_relative = central(kinematic).abs().max().item() / (amplitude * omega)
     dynamic_relative = central(dynamic).abs().max().item() / (GRAVITY * amplitude)
-    print(f"\ntapered linear wave: kinematic {kinematic_relative:.2e}, dynamic {dynamic_relative:.2e} (relative)")
+    print(
+        f"\ntapered linear wave: kinematic {kinematic_relative:.2e}, dynamic {dynamic_relative:.2e} (relative)"
+    )
     assert kinematic_relative < 0.05 and dynamic_relative < 0.05
 
 
@@ -175,18 +208,24 @@ def test_residuals_batched_dtype_and_gradient():
     phis = 2.0 * torch.randn(2, 3, 24, 20, generator=generator, dtype=torch.float64)
     kinematic, dynamic = fsbc_residuals(eta, phis, dx=dx, dt=dt, depth=depth)
     assert kinematic.shape == dynamic.shape == eta.shape
-    one_kinematic, one_dynamic = fsbc_residuals(eta[1, 0], phis[1, 0], dx=dx, dt=dt, depth=depth)
+    one_kinematic, one_dynamic = fsbc_residuals(
+        eta[1, 0], phis[1, 0], dx=dx, dt=dt, depth=depth
+    )
     torch.testing.assert_close(one_kinematic, kinematic[1, 0])
     torch.testing.assert_close(one_dynamic, dynamic[1, 0])
     single = fsbc_residuals(eta.float(), phis.float(), dx=dx, dt=dt, depth=depth)
     for low, high in zip(single, (kinematic, dynamic)):
         assert low.dtype == torch.float32
-        torch.testing.assert_close(low.double(), high, rtol=1e-4, atol=1e-4 * high.abs().max().item())
+        torch.testing.assert_close(
+            low.double(), high, rtol=1e-4, atol=1e-4 * high.abs().max().item()
+        )
 
     small_eta = eta[0, 0, :8, :6].clone().requires_grad_()
     small_phis = phis[0, 0, :8, :6].clone().requires_grad_()
     assert torch.autograd.gradcheck(
-        lambda e, p: fsbc_residuals(e, p, dx=dx, dt=dt, depth=depth), (small_eta, small_phis), fast_mode=True
+        lambda e, p: fsbc_residuals(e, p, dx=dx, dt=dt, depth=depth),
+        (small_eta, small_phis),
+        fast_mode=True,
     )
 
 
@@ -206,7 +245,14 @@ def test_fsbc_residuals_reject_bad_input():
 # fsbc_residuals on nonlinear HOSM simulations (the data the loss will see)
 # --------------------------------------------------------------------------------------------
 
-PAPER_DOMAIN, PAPER_POINTS, SAVED_POINTS, DEPTH, PEAK_WAVELENGTH, DT = 2000.0, 512, 500, 500.0, 150.0, 0.2
+PAPER_DOMAIN, PAPER_POINTS, SAVED_POINTS, DEPTH, PEAK_WAVELENGTH, DT = (
+    2000.0,
+    512,
+    500,
+    500.0,
+    150.0,
+    0.2,
+)
 STEEPNESSES = (0.05, 0.10)
 
 
@@ -215,7 +261,12 @@ def simulated_seas():
     """Paper-like seas (50 s instead of 100 s): 2000 m periodic, 512 points, 500 saved."""
     dx = PAPER_DOMAIN / PAPER_POINTS
     eta0, phis0 = linear_sea_state(
-        PEAK_WAVELENGTH, list(STEEPNESSES), nx=PAPER_POINTS, dx=dx, depth=DEPTH, seed=[7, 7]
+        PEAK_WAVELENGTH,
+        list(STEEPNESSES),
+        nx=PAPER_POINTS,
+        dx=dx,
+        depth=DEPTH,
+        seed=[7, 7],
     )
     t_out = DT * torch.arange(250, dtype=torch.float64)
     # Thousands of small FFTs: on a shared CPU, intra-op threads spin and cost 30x the time.
@@ -230,13 +281,21 @@ def simulated_seas():
 
 def normalised_mean_squares(eta_saved, phis_saved, dx, n_norm, order=4):
     """Mean squared residuals on the central region divided by n_norm [m^2]."""
-    kinematic, dynamic = fsbc_residuals(eta_saved, phis_saved, dx=dx, dt=DT, depth=DEPTH, order=order)
-    return central(kinematic).square().mean().item() / n_norm, central(dynamic).square().mean().item() / n_norm
+    kinematic, dynamic = fsbc_residuals(
+        eta_saved, phis_saved, dx=dx, dt=DT, depth=DEPTH, order=order
+    )
+    return central(kinematic).square().mean().item() / n_norm, central(
+        dynamic
+    ).square().mean().item() / n_norm
 
 
 @pytest.mark.parametrize("sea", [0, 1], ids=[f"eps={s}" for s in STEEPNESSES])
-def test_simulated_sea_satisfies_the_surface_conditions_far_better_than_perturbed_fields(simulated_seas, sea):
-    eta_full, phis_full, dx = (v[sea] if isinstance(v, torch.Tensor) else v for v in simulated_seas)
+def test_simulated_sea_satisfies_the_surface_conditions_far_better_than_perturbed_fields(
+    simulated_seas, sea
+):
+    eta_full, phis_full, dx = (
+        v[sea] if isinstance(v, torch.Tensor) else v for v in simulated_seas
+    )
     eta, phis = eta_full[:SAVED_POINTS], phis_full[:SAVED_POINTS]
     quarter_wavelength = round(PEAK_WAVELENGTH / 4 / dx)
     shifted = torch.roll(eta_full, quarter_wavelength, dims=0)[:SAVED_POINTS]
@@ -244,15 +303,23 @@ def test_simulated_sea_satisfies_the_surface_conditions_far_better_than_perturbe
     n_norm = central(eta).square().mean().item()
     results = {
         "true eta, true phis": normalised_mean_squares(eta, phis, dx, n_norm),
-        "true eta, true phis, M=1": normalised_mean_squares(eta, phis, dx, n_norm, order=1),
-        "true eta, linear phis": normalised_mean_squares(eta, linear_potential(eta, dx=dx, depth=DEPTH), dx, n_norm),
+        "true eta, true phis, M=1": normalised_mean_squares(
+            eta, phis, dx, n_norm, order=1
+        ),
+        "true eta, linear phis": normalised_mean_squares(
+            eta, linear_potential(eta, dx=dx, depth=DEPTH), dx, n_norm
+        ),
         "eta shifted Lp/4": normalised_mean_squares(shifted, phis, dx, n_norm),
         "eta x2": normalised_mean_squares(2 * eta, phis, dx, n_norm),
         "eta x2, phis x2": normalised_mean_squares(2 * eta, 2 * phis, dx, n_norm),
     }
-    print(f"\neps = {STEEPNESSES[sea]}: mean squared residual / mean(eta_true^2) on the central region")
+    print(
+        f"\neps = {STEEPNESSES[sea]}: mean squared residual / mean(eta_true^2) on the central region"
+    )
     for name, (kinematic, dynamic) in results.items():
-        print(f"  {name:26s} kinematic {kinematic:.3e} 1/s^2   dynamic {dynamic:.3e} m^2/s^4")
+        print(
+            f"  {name:26s} kinematic {kinematic:.3e} 1/s^2   dynamic {dynamic:.3e} m^2/s^4"
+        )
     true, linear = results["true eta, true phis"], results["true eta, linear phis"]
     for term in (0, 1):
         for perturbed in ("eta shifted Lp/4", "eta x2"):

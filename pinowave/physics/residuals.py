@@ -25,10 +25,17 @@ from pinowave.physics.spectral import spectral_derivative, tukey_window, wavenum
 __all__ = ["fsbc_residuals", "linear_potential"]
 
 
-def _check_real_field(caller: str, name: str, value: object, min_ndim: int) -> torch.Tensor:
-    if not isinstance(value, torch.Tensor) or value.dtype not in (torch.float32, torch.float64):
+def _check_real_field(
+    caller: str, name: str, value: object, min_ndim: int
+) -> torch.Tensor:
+    if not isinstance(value, torch.Tensor) or value.dtype not in (
+        torch.float32,
+        torch.float64,
+    ):
         got = value.dtype if isinstance(value, torch.Tensor) else type(value).__name__
-        raise PhysicsInputError(f"{caller}: {name} must be a float32 or float64 tensor, got {got}")
+        raise PhysicsInputError(
+            f"{caller}: {name} must be a float32 or float64 tensor, got {got}"
+        )
     if value.ndim < min_ndim:
         raise PhysicsInputError(
             f"{caller}: {name} must have at least {min_ndim} dimensions, got shape {tuple(value.shape)}"
@@ -36,11 +43,17 @@ def _check_real_field(caller: str, name: str, value: object, min_ndim: int) -> t
     return value
 
 
-def _check_positive(caller: str, name: str, value: object, allow_inf: bool = False) -> None:
-    valid = isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0
+def _check_positive(
+    caller: str, name: str, value: object, allow_inf: bool = False
+) -> None:
+    valid = (
+        isinstance(value, (int, float)) and not isinstance(value, bool) and value > 0
+    )
     valid = valid and (math.isfinite(value) or (allow_inf and math.isinf(value)))
     if not valid:
-        expected = "a positive float or math.inf" if allow_inf else "a positive finite float"
+        expected = (
+            "a positive float or math.inf" if allow_inf else "a positive finite float"
+        )
         raise PhysicsInputError(f"{caller}: {name} must be {expected}, got {value!r}")
 
 
@@ -84,7 +97,9 @@ def linear_potential(
     caller = "linear_potential"
     _check_real_field(caller, "eta", eta, min_ndim=1)
     if not -eta.ndim <= dim < eta.ndim:
-        raise PhysicsInputError(f"{caller}: dim {dim} out of range for eta of shape {tuple(eta.shape)}")
+        raise PhysicsInputError(
+            f"{caller}: dim {dim} out of range for eta of shape {tuple(eta.shape)}"
+        )
     _check_positive(caller, "dx", dx)
     _check_positive(caller, "depth", depth, allow_inf=True)
     _check_positive(caller, "g", g)
@@ -164,9 +179,13 @@ def fsbc_residuals(
     window_x = tukey_window(nx, window_alpha, dtype=eta.dtype, device=eta.device)
     fields_tapered_x = fields * window_x.unsqueeze(-1)
     eta_x, phis_x = spectral_derivative(fields_tapered_x, dx, dim=-2).unbind(0)
-    eta_t, phis_t = spectral_derivative(fields, dt, dim=-1, window_alpha=window_alpha).unbind(0)
+    eta_t, phis_t = spectral_derivative(
+        fields, dt, dim=-1, window_alpha=window_alpha
+    ).unbind(0)
     eta_tapered_x, phis_tapered_x = fields_tapered_x.unbind(0)
-    w = vertical_velocity(eta_tapered_x, phis_tapered_x, dx=dx, depth=depth, order=order, dim=-2)
+    w = vertical_velocity(
+        eta_tapered_x, phis_tapered_x, dx=dx, depth=depth, order=order, dim=-2
+    )
 
     slope_factor = 1.0 + eta_x.square()
     kinematic = eta_t + eta_x * phis_x - w * slope_factor

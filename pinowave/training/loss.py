@@ -21,7 +21,13 @@ from pinowave.physics.residuals import fsbc_residuals, linear_potential
 
 __all__ = ["LOSS_TERMS", "LossInputError", "PINOLoss"]
 
-LOSS_TERMS: tuple[str, ...] = ("loss", "sensor", "kinematic", "dynamic", "regularization")
+LOSS_TERMS: tuple[str, ...] = (
+    "loss",
+    "sensor",
+    "kinematic",
+    "dynamic",
+    "regularization",
+)
 """Keys of the dict returned by :class:`PINOLoss`."""
 
 
@@ -81,12 +87,24 @@ class PINOLoss(nn.Module):
     ) -> None:
         super().__init__()
         for name, value in (("dx", dx), ("dt", dt), ("depth", depth), ("g", g)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
-                raise LossInputError(f"PINOLoss: {name} must be a positive float, got {value!r}")
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not value > 0
+            ):
+                raise LossInputError(
+                    f"PINOLoss: {name} must be a positive float, got {value!r}"
+                )
         if isinstance(order, bool) or not isinstance(order, int) or order < 1:
             raise LossInputError(f"PINOLoss: order must be an int >= 1, got {order!r}")
-        if isinstance(window_alpha, bool) or not isinstance(window_alpha, (int, float)) or not 0 <= window_alpha <= 1:
-            raise LossInputError(f"PINOLoss: window_alpha must be in [0, 1], got {window_alpha!r}")
+        if (
+            isinstance(window_alpha, bool)
+            or not isinstance(window_alpha, (int, float))
+            or not 0 <= window_alpha <= 1
+        ):
+            raise LossInputError(
+                f"PINOLoss: window_alpha must be in [0, 1], got {window_alpha!r}"
+            )
         weights = {
             "sensor_weight": sensor_weight,
             "kinematic_weight": kinematic_weight,
@@ -94,8 +112,14 @@ class PINOLoss(nn.Module):
             "regularization_weight": regularization_weight,
         }
         for name, value in weights.items():
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value >= 0:
-                raise LossInputError(f"PINOLoss: {name} must be a non-negative float, got {value!r}")
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not value >= 0
+            ):
+                raise LossInputError(
+                    f"PINOLoss: {name} must be a non-negative float, got {value!r}"
+                )
         self.dx, self.dt, self.depth = dx, dt, depth
         self.order, self.window_alpha, self.g = order, window_alpha, g
         self.weights = {
@@ -149,12 +173,18 @@ class PINOLoss(nn.Module):
         cal_central = eta_cal[..., t_central]
         n_norm = cal_central.square().mean(dim=(-2, -1))
         if bool((n_norm == 0).any()):
-            raise LossInputError("PINOLoss: eta_cal is zero for a sample, so N_norm = mean(eta_cal^2) = 0")
+            zero_samples = torch.nonzero(n_norm == 0).flatten().tolist()
+            raise LossInputError(
+                f"PINOLoss: eta_cal is zero in the central time window for batch index(es) {zero_samples}, "
+                "so N_norm = mean(eta_cal^2) = 0"
+            )
 
         at_sensors = torch.gather(eta, 1, indices.unsqueeze(-1).expand(-1, -1, nt))
         sensor = (at_sensors[..., t_central] - cal_central).square().mean(dim=(-2, -1))
 
-        phis = linear_potential(eta, dx=self.dx, depth=self.depth, window_alpha=self.window_alpha, g=self.g)
+        phis = linear_potential(
+            eta, dx=self.dx, depth=self.depth, window_alpha=self.window_alpha, g=self.g
+        )
         kinematic_field, dynamic_field = fsbc_residuals(
             eta,
             phis,
@@ -165,7 +195,9 @@ class PINOLoss(nn.Module):
             window_alpha=self.window_alpha,
             g=self.g,
         )
-        kinematic = kinematic_field[..., x_central, t_central].square().mean(dim=(-2, -1))
+        kinematic = (
+            kinematic_field[..., x_central, t_central].square().mean(dim=(-2, -1))
+        )
         dynamic = dynamic_field[..., x_central, t_central].square().mean(dim=(-2, -1))
 
         std_cal = cal_central.reshape(batch, -1).std(dim=-1)
@@ -183,18 +215,33 @@ class PINOLoss(nn.Module):
         terms = {"loss": total, **terms}
         if not return_fields:
             return terms
-        return terms, {"phis": phis, "kinematic": kinematic_field, "dynamic": dynamic_field}
+        return terms, {
+            "phis": phis,
+            "kinematic": kinematic_field,
+            "dynamic": dynamic_field,
+        }
 
     @staticmethod
-    def _check_inputs(eta: Tensor, eta_cal: Tensor, sensor_indices: Tensor | Sequence[int]) -> Tensor:
+    def _check_inputs(
+        eta: Tensor, eta_cal: Tensor, sensor_indices: Tensor | Sequence[int]
+    ) -> Tensor:
         """Validate the inputs; return the sensor indices as a long tensor (batch, n_sensors)."""
         for name, value in (("eta", eta), ("eta_cal", eta_cal)):
-            if not isinstance(value, Tensor) or value.dtype not in (torch.float32, torch.float64):
+            if not isinstance(value, Tensor) or value.dtype not in (
+                torch.float32,
+                torch.float64,
+            ):
                 got = value.dtype if isinstance(value, Tensor) else type(value).__name__
-                raise LossInputError(f"PINOLoss: {name} must be a float32 or float64 tensor, got {got}")
+                raise LossInputError(
+                    f"PINOLoss: {name} must be a float32 or float64 tensor, got {got}"
+                )
             if value.ndim != 3:
-                expected = "(batch, nx, nt)" if name == "eta" else "(batch, n_sensors, nt)"
-                raise LossInputError(f"PINOLoss: {name} must have shape {expected}, got {tuple(value.shape)}")
+                expected = (
+                    "(batch, nx, nt)" if name == "eta" else "(batch, n_sensors, nt)"
+                )
+                raise LossInputError(
+                    f"PINOLoss: {name} must have shape {expected}, got {tuple(value.shape)}"
+                )
         batch, nx, nt = eta.shape
         if eta_cal.shape[0] != batch or eta_cal.shape[1] < 1 or eta_cal.shape[2] != nt:
             raise LossInputError(
@@ -209,8 +256,14 @@ class PINOLoss(nn.Module):
         n_sensors = eta_cal.shape[1]
         indices = torch.as_tensor(sensor_indices)
         given_shape = tuple(indices.shape)
-        if indices.is_floating_point() or indices.is_complex() or indices.dtype == torch.bool:
-            raise LossInputError(f"PINOLoss: sensor_indices must be integers, got dtype {indices.dtype}")
+        if (
+            indices.is_floating_point()
+            or indices.is_complex()
+            or indices.dtype == torch.bool
+        ):
+            raise LossInputError(
+                f"PINOLoss: sensor_indices must be integers, got dtype {indices.dtype}"
+            )
         if indices.ndim == 1:
             indices = indices.unsqueeze(0).expand(batch, -1)
         if indices.shape != (batch, n_sensors):
