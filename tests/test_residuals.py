@@ -5,6 +5,7 @@ import math
 import pytest
 import torch
 
+from pinowave.metrics import ssp
 from pinowave.physics.constants import GRAVITY, PhysicsInputError
 from pinowave.physics.dispersion import angular_frequency
 from pinowave.physics.hosm import simulate
@@ -330,3 +331,32 @@ def test_simulated_sea_satisfies_the_surface_conditions_far_better_than_perturbe
         assert results["eta x2, phis x2"][term] > 20 * true[term]
     # The HOSM series beyond linear theory is needed to balance the kinematic condition.
     assert results["true eta, true phis, M=1"][0] > 5 * true[0]
+
+
+@pytest.mark.parametrize("sea", [0, 1], ids=[f"eps={s}" for s in STEEPNESSES])
+def test_linear_potential_of_a_simulated_sea_is_close_to_the_true_one(
+    simulated_seas, sea
+):
+    """Linear theory plus the taper miss Phi^s by a few percent in SSP (central region)."""
+    eta_full, phis_full, dx = (
+        simulated_seas[0][sea],
+        simulated_seas[1][sea],
+        simulated_seas[2],
+    )
+    eta, phis = eta_full[:SAVED_POINTS], phis_full[:SAVED_POINTS]
+    tapered = ssp(
+        central(linear_potential(eta, dx=dx, depth=DEPTH)), central(phis)
+    ).item()
+    untapered_periodic = ssp(
+        central(
+            linear_potential(eta_full, dx=dx, depth=DEPTH, window_alpha=0.0)[
+                :SAVED_POINTS
+            ]
+        ),
+        central(phis),
+    ).item()
+    print(
+        f"\neps = {STEEPNESSES[sea]}: SSP(linear Phi^s, true Phi^s) = {tapered:.4f} "
+        f"(without taper on the periodic domain: {untapered_periodic:.4f})"
+    )
+    assert untapered_periodic < tapered < 0.15
