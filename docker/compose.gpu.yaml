@@ -20,8 +20,7 @@ services:
   trainer:
     # DDP: Lightning starts one process per GPU inside the container (conf/trainer/ddp.yaml);
     # NCCL needs a large shared-memory segment.
-    command:
-      - pinowave fit --config conf/quickstart.yaml --trainer conf/trainer/ddp.yaml
+    command: ["fit", "--config", "conf/quickstart.yaml", "--trainer", "conf/trainer/ddp.yaml", "--test_after_fit=true"]
     shm_size: 16gb
     deploy:
       resources:

@@ -120,7 +120,10 @@ services:
   # dataset into the data volume.
   generate:
     <<: *pinowave-image
-    command: ["generate", "--config", "conf/data/quickstart.yaml", "--output", "data/quickstart.h5"]
+    # generate refuses to overwrite a finished file: a second "up" keeps the existing one
+    entrypoint: ["/bin/sh", "-ec"]
+    command:
+      - test -f data/quickstart.h5 || pinowave generate --config conf/data/quickstart.yaml --out data/quickstart.h5
     volumes:
       - data:/workspace/data
     restart: "no"
@@ -156,14 +159,12 @@ services:
       retries: 3
     restart: on-failure:3
 
-  # A single training run (fit, then test on the best checkpoint), on demand:
+  # A single training run (fit, then test of the best checkpoint in the same MLflow run):
   #   docker compose -f docker/compose.yaml --profile fit run --rm trainer
   trainer:
     <<: *pinowave-image
     profiles: ["fit"]
-    entrypoint: ["/bin/sh", "-ec"]
-    command:
-      - pinowave fit --config conf/quickstart.yaml && pinowave test --config conf/quickstart.yaml --ckpt_path best
+    command: ["fit", "--config", "conf/quickstart.yaml", "--test_after_fit=true"]
     environment:
       <<: *tracking-env
     volumes:

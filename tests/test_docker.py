@@ -35,6 +35,7 @@ IMAGE_REPO = "/opt/pinowave"
 IMAGE_WORKDIR = "/workspace"
 SELF_HOSTS = {"localhost", "127.0.0.1", "0.0.0.0"}
 SHELLS = {"/bin/sh", "/bin/bash", "sh", "bash"}
+SHELL_TESTS = {"test", "["}  # conditions in a service's shell script (test -f FILE || ...)
 
 
 # --------------------------------------------------------------------------- helpers
@@ -396,7 +397,10 @@ def test_pinowave_commands_are_real(services):
             continue
         lines = commands_of(service)
         assert lines, f"service {name!r} runs no command"
+        assert any(argv[0] == "pinowave" for argv in lines), f"service {name!r} runs no pinowave"
         for argv in lines:
+            if argv[0] in SHELL_TESTS:
+                continue
             assert argv[0] == "pinowave", f"service {name!r} runs {argv[0]!r}, not pinowave"
             assert len(argv) > 1 and argv[1] in SUBCOMMANDS, f"{name}: not a subcommand: {argv[1:2]}"
             accepted = pinowave_options(argv[1])
@@ -410,11 +414,16 @@ def test_pinowave_commands_are_real(services):
 
 
 def test_referenced_config_files_exist(services):
+    missing, checked = [], 0
     for name, service in services.items():
         for argv in commands_of(service):
             for previous, token in zip(["", *argv], argv):
                 if token.endswith((".yaml", ".yml")) or previous in {"--config", "--trainer"}:
-                    assert repo_path(token).is_file(), f"service {name!r}: {token} is not in the repo"
+                    checked += 1
+                    if not repo_path(token).is_file():
+                        missing.append(f"{name}: {token}")
+    assert checked >= 4
+    assert not missing, f"config files the services use but the repo lacks: {missing}"
 
 
 def test_mlflow_server_accepts_its_command_and_its_clients(services):
