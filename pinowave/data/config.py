@@ -26,6 +26,7 @@ import torch
 import yaml
 
 from pinowave.physics.constants import PhysicsInputError
+from pinowave.physics.hosm import TRUNCATIONS
 from pinowave.sensors import buoy_indices, snapshot_stride
 
 MIN_POINTS_PER_WAVELENGTH: float = 8.0
@@ -38,9 +39,6 @@ MAX_STEEPNESS: float = 0.2
 ANTENNA_CLEARANCE_HS: float = 2.0
 """The antenna must stand higher than this many Hs of the highest sea state (a crest of 2 Hs
 is already a rogue wave); the radar model needs the antenna above the surface."""
-
-TRUNCATIONS: tuple[str, ...] = ("consistent", "full")
-"""HOSM evolution-equation truncations (FACTS.md: consistent West et al. 1987 is the default)."""
 
 DTYPES: tuple[str, ...] = ("float32", "float64")
 

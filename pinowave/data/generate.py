@@ -1,0 +1,609 @@
+"""``pinowave generate``: synthetic HOSM wave fields with buoy and radar measurements.
+
+Per sample (paper Sec. II.C.1, FACTS.md):
+
+1. a random-phase linear JONSWAP-TMA sea on the full periodic domain
+   (``physics.spectrum.linear_sea_state``), Hs = 2 epsilon / k_p;
+2. ``physics.hosm.simulate`` through a relaxation of ``relaxation_periods`` peak periods, the
+   nonlinear terms ramped in over ``ramp_periods`` Tp (Dommermuth 2000), then a record of
+   ``n_steps_out`` steps of ``dt_out``;
+3. the first ``saved_points`` points are kept (so the saved window is not periodic, like real
+   data), buoy series and the radar's calibration buoy (the middle buoy) are read off, and
+   radar snapshots are taken every ``interval`` seconds, the slope from the periodic field;
+4. everything goes into the HDF5 store through the resumable ``WaveStoreWriter``.
+
+Samples sharing a peak wavelength share the relaxation time, so they are integrated together
+in batches of ``batch_size``. Every sample's phase seed (and noise seed) derives from the base
+seed and (Lp, epsilon, replicate) alone, so a sample is the same whatever else the design
+holds. The split is assigned over the planned design before any simulation (stratified by
+(Lp, epsilon), :func:`stratified_split`); a sample whose simulation diverges is dropped
+(listed in the file's ``dropped_samples`` and in the report) and the others keep their split,
+so the split of a sample never depends on the fate of another.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import multiprocessing
+import os
+import signal
+import sys
+import time
+from collections.abc import Callable, Hashable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+import torch
+
+from pinowave.data.config import ConfigError, GenerationConfig
+from pinowave.data.store import (
+    SPLIT_CODES,
+    Grid,
+    RadarSettings,
+    SampleMetadata,
+    StoreError,
+    StoreLayout,
+    WaveStoreWriter,
+)
+from pinowave.physics.constants import PhysicsInputError
+from pinowave.physics.dispersion import angular_frequency
+from pinowave.physics.hosm import SimulationDiverged, simulate
+from pinowave.physics.spectral import spectral_derivative
+from pinowave.physics.spectrum import linear_sea_state
+from pinowave.sensors import buoy_series, radar_snapshots, snapshot_stride
+
+CONFIG_DIR: Path = Path(__file__).resolve().parents[2] / "conf" / "data"
+"""The shipped generation configs (``paper``, ``quickstart``, ...), found by name."""
+
+
+@dataclass(frozen=True)
+class PlannedSample:
+    """One sample of the design.
+
+    Attributes:
+        index: Position in the planned design (and in the file if nothing is dropped).
+        peak_wavelength: Lp [m].
+        steepness: epsilon = k_p Hs / 2.
+        replicate: Number of the random-phase sample within its (Lp, epsilon).
+        seed: Phase seed given to ``linear_sea_state``.
+        noise_seed: Seed of the radar noise generator.
+        split: 0 train, 1 val, 2 test.
+    """
+
+    index: int
+    peak_wavelength: float
+    steepness: float
+    replicate: int
+    seed: int
+    noise_seed: int
+    split: int
+
+    @property
+    def hs(self) -> float:
+        """Requested significant wave height 2 epsilon / k_p [m], k_p = 2 pi / Lp."""
+        return self.steepness * self.peak_wavelength / math.pi
+
+
+@dataclass
+class GenerationReport:
+    """What :func:`generate_dataset` did.
+
+    Attributes:
+        path: The complete file.
+        n_planned: Samples in the design.
+        n_written: Samples saved (resumed ones included).
+        n_resumed: Samples already present in a partial file from an earlier run.
+        dropped: Planned samples that were not saved (diverged simulations).
+        elapsed: Wall time of this run [s].
+    """
+
+    path: Path
+    n_planned: int
+    n_written: int
+    n_resumed: int
+    dropped: list[tuple[PlannedSample, str]]
+    elapsed: float
+
+
+def sample_seeds(base_seed: int, peak_wavelength: float, steepness: float, replicate: int) -> tuple[int, int]:
+    """Phase and noise seeds of one sample, from the base seed and its (Lp, epsilon, replicate).
+
+    ``numpy.random.SeedSequence`` mixes the key (Lp in mm, epsilon in 1e-6, replicate) into
+    the base entropy, so seeds do not collide between neighbouring sea states and adding
+    values to the design leaves the existing samples unchanged.
+
+    Returns:
+        ``(phase_seed, noise_seed)``, each in ``[0, 2^32)``.
+    """
+    key = (round(peak_wavelength * 1000), round(steepness * 1_000_000), replicate)
+    phase, noise = np.random.SeedSequence(entropy=base_seed, spawn_key=key).generate_state(2, dtype=np.uint32)
+    return int(phase), int(noise)
+
+
+def _largest_remainder(fractions: Sequence[float], total: int) -> np.ndarray:
+    quotas = np.asarray(fractions, dtype=np.float64) * total
+    counts = np.floor(quotas + 1e-9).astype(np.int64)
+    order = np.argsort(-(quotas - counts), kind="stable")  # ties go to the earlier split
+    counts[order[: total - counts.sum()]] += 1
+    return counts
+
+
+def stratified_split(strata: Sequence[Hashable], fractions: Sequence[float], seed: int) -> np.ndarray:
+    """Assign samples to splits, proportionally within every stratum and exactly overall.
+
+    The overall counts are the fractions of the sample count rounded by largest remainder
+    (1056 samples at 0.6 / 0.2 / 0.2: 634 / 211 / 211). Each stratum of size m first gets
+    ``floor(f m)`` samples of every split; its remaining samples go, one per split, to the
+    splits with the most places left overall, strata taken in random order. So every stratum
+    holds ``floor(f m)`` or ``ceil(f m)`` samples of each split (8 samples: 4-5 / 1-2 / 1-2).
+    Which samples of a stratum go where is random too.
+
+    Args:
+        strata: Stratum label of each sample (e.g. ``(Lp, epsilon)``).
+        fractions: One fraction per split, summing to 1.
+        seed: Seed of the random choices.
+
+    Returns:
+        int8 split codes ``(n_samples,)``, 0..len(fractions)-1.
+    """
+    n = len(strata)
+    rng = np.random.default_rng(seed)
+    fractions = np.asarray(fractions, dtype=np.float64)
+    remaining = _largest_remainder(fractions, n)
+    groups: dict[Hashable, list[int]] = {}
+    for index, label in enumerate(strata):
+        groups.setdefault(label, []).append(index)
+    split = np.full(n, -1, dtype=np.int8)
+    base = {label: np.floor(fractions * len(members) + 1e-9).astype(np.int64) for label, members in groups.items()}
+    for counts in base.values():
+        remaining -= counts
+    labels = list(groups)
+    for position in rng.permutation(len(labels)):
+        label = labels[position]
+        members = groups[label]
+        counts = base[label].copy()
+        for _ in range(len(members) - int(counts.sum())):
+            # most places left first, random among ties; each split at most once per stratum
+            candidates = [s for s in range(len(fractions)) if counts[s] == base[label][s] and remaining[s] > 0]
+            if not candidates:
+                candidates = [s for s in range(len(fractions)) if remaining[s] > 0]
+            most = max(remaining[s] for s in candidates)
+            chosen = rng.choice([s for s in candidates if remaining[s] == most])
+            counts[chosen] += 1
+            remaining[chosen] -= 1
+        shuffled = rng.permutation(members)
+        split[shuffled] = np.repeat(np.arange(len(fractions), dtype=np.int8), counts)
+    return split
+
+
+def plan_samples(config: GenerationConfig) -> list[PlannedSample]:
+    """The design in file order: Lp outermost, then epsilon, then replicate."""
+    states = config.sea_states
+    keys = [
+        (lp, eps, k)
+        for lp in states.peak_wavelengths
+        for eps in states.steepnesses
+        for k in range(states.samples_per_combination)
+    ]
+    splits = stratified_split(
+        [(lp, eps) for lp, eps, _ in keys],
+        (config.split.train, config.split.val, config.split.test),
+        config.split.seed,
+    )
+    samples = []
+    for index, ((lp, eps, k), split) in enumerate(zip(keys, splits)):
+        seed, noise_seed = sample_seeds(states.base_seed, lp, eps, k)
+        samples.append(PlannedSample(index, lp, eps, k, seed, noise_seed, int(split)))
+    return samples
+
+
+def plan_batches(config: GenerationConfig, samples: Sequence[PlannedSample]) -> list[list[PlannedSample]]:
+    """Groups of at most ``batch_size`` samples sharing one Lp (one relaxation time)."""
+    batches: list[list[PlannedSample]] = []
+    for lp in config.sea_states.peak_wavelengths:
+        same_lp = [s for s in samples if s.peak_wavelength == lp]
+        batches.extend(same_lp[i : i + config.batch_size] for i in range(0, len(same_lp), config.batch_size))
+    return batches
+
+
+def store_layout(config: GenerationConfig, samples: Sequence[PlannedSample]) -> StoreLayout:
+    """The file layout of a generated dataset."""
+    grid_config = config.grid
+    t = np.arange(grid_config.n_steps_out) * grid_config.dt_out
+    radar_config = config.sensors.radar
+    radar = None
+    if radar_config.enabled:
+        stride = snapshot_stride(grid_config.dt_out, radar_config.interval)
+        radar = RadarSettings(
+            t=t[::stride],
+            antenna_height=radar_config.antenna_height,
+            c1=radar_config.c1,
+            c2=radar_config.c2,
+            interval=radar_config.interval,
+            noise_std=radar_config.noise_std,
+        )
+    return StoreLayout(
+        grid=Grid(x=np.arange(grid_config.saved_points) * grid_config.dx, t=t, depth=config.depth),
+        metadata=SampleMetadata(
+            peak_wavelength=np.array([s.peak_wavelength for s in samples], dtype=np.float64),
+            steepness=np.array([s.steepness for s in samples], dtype=np.float64),
+            hs=np.array([s.hs for s in samples], dtype=np.float64),
+            seed=np.array([s.seed for s in samples], dtype=np.int64),
+            split=np.array([s.split for s in samples], dtype=np.int8),
+        ),
+        buoy_index=np.array(config.buoy_grid_indices(), dtype=np.int64),
+        radar=radar,
+        calibration_index=config.calibration_grid_index() if radar_config.enabled else None,
+        ground_truth=True,
+        source="pinowave HOSM",
+        generator_config=config.to_json(),
+    )
+
+
+def peak_period(peak_wavelength: float, depth: float) -> float:
+    """Tp = 2 pi / omega(k_p) [s] with k_p = 2 pi / Lp (finite-depth dispersion)."""
+    return 2 * math.pi / angular_frequency(2 * math.pi / peak_wavelength, depth)
+
+
+def simulate_samples(
+    config: GenerationConfig,
+    samples: Sequence[PlannedSample],
+    on_progress: Callable[[float], None] | None = None,
+) -> dict[str, np.ndarray]:
+    """Simulate one batch of samples of the same Lp and measure them.
+
+    Args:
+        config: A validated config.
+        samples: Samples sharing ``peak_wavelength``.
+        on_progress: Called with the fraction of the simulated time done, after each step.
+
+    Returns:
+        The store fields for the batch, float32 numpy arrays with a leading batch axis.
+
+    Raises:
+        SimulationDiverged: From ``simulate``, with the batch positions that blew up; also
+            raised here for a sample whose fields are not finite.
+    """
+    grid = config.grid
+    device = torch.device(config.device)
+    dtype = getattr(torch, config.dtype)
+    lp = samples[0].peak_wavelength
+    eta0, phis0 = linear_sea_state(
+        [s.peak_wavelength for s in samples],
+        [s.steepness for s in samples],
+        nx=grid.n_points,
+        dx=grid.dx,
+        depth=config.depth,
+        seed=[s.seed for s in samples],
+        gamma=config.spectrum.gamma,
+        sigma_a=config.spectrum.sigma_a,
+        sigma_b=config.spectrum.sigma_b,
+        dtype=dtype,
+        device=device,
+    )
+    tp = peak_period(lp, config.depth)
+    relaxation = config.physics.relaxation_periods * tp
+    t_out = relaxation + grid.dt_out * torch.arange(grid.n_steps_out, dtype=torch.float64)
+    eta, phis = simulate(
+        eta0,
+        phis0,
+        dx=grid.dx,
+        depth=config.depth,
+        order=config.physics.order,
+        t_out=t_out,
+        ramp_time=config.physics.ramp_periods * tp,
+        truncation=config.physics.truncation,
+        dt=config.physics.dt,
+        on_step=None if on_progress is None else lambda t: on_progress(t / float(t_out[-1])),
+    )
+    finite = torch.isfinite(eta).flatten(1).all(dim=1) & torch.isfinite(phis).flatten(1).all(dim=1)
+    if not bool(finite.all()):
+        raise SimulationDiverged(torch.nonzero(~finite).flatten().tolist(), float("nan"))
+    # The simulated field is periodic, so its spectral slope is exact (no taper needed); the
+    # radar sees the true surface slope, also at the edges of the saved window.
+    slope = spectral_derivative(eta, grid.dx, dim=-2)
+    window = slice(0, grid.saved_points)
+    eta, phis, slope = eta[..., window, :], phis[..., window, :], slope[..., window, :]
+    buoys = torch.as_tensor(config.buoy_grid_indices(), device=device)
+    fields = {"buoy_eta": buoy_series(eta, buoys), "eta": eta, "phis": phis}
+    radar = config.sensors.radar
+    if radar.enabled:
+        x = torch.arange(grid.saved_points, dtype=dtype, device=device) * grid.dx
+        fields["calibration_eta"] = eta[..., config.calibration_grid_index(), :]
+        # one call per sample: each sample's noise comes from its own seeded generator
+        fields["radar_intensity"] = torch.stack(
+            [
+                radar_snapshots(
+                    eta[i],
+                    x,
+                    dt=grid.dt_out,
+                    interval=radar.interval,
+                    antenna_height=radar.antenna_height,
+                    c1=radar.c1,
+                    c2=radar.c2,
+                    slope=slope[i],
+                    noise_std=radar.noise_std,
+                    generator=torch.Generator(device=device).manual_seed(sample.noise_seed) if radar.noise_std > 0 else None,
+                )
+                for i, sample in enumerate(samples)
+            ]
+        )
+    return {name: values.detach().to("cpu", torch.float32).numpy() for name, values in fields.items()}
+
+
+def _divergence_reason(error: SimulationDiverged) -> str:
+    t = getattr(error, "time", None)
+    if isinstance(t, (int, float)) and math.isfinite(t):
+        return f"simulation diverged at t = {t:.2f} s"
+    return "simulation diverged (non-finite fields)"
+
+
+def _diverged_positions(error: SimulationDiverged, batch_size: int) -> list[int]:
+    positions = sorted({int(i) for i in getattr(error, "sample_indices", [])})
+    # a batch-level blow-up without indices: drop the whole batch rather than loop forever
+    return [p for p in positions if 0 <= p < batch_size] or list(range(batch_size))
+
+
+@dataclass
+class _BatchResult:
+    """Outcome of one batch: the samples that made it with their fields, and the dropped ones."""
+
+    kept: list[PlannedSample]
+    fields: dict[str, np.ndarray] | None
+    dropped: list[tuple[PlannedSample, str]]
+
+
+def _run_batch(
+    config: GenerationConfig, batch: list[PlannedSample], on_progress: Callable[[float], None] | None = None
+) -> _BatchResult:
+    """Simulate a batch; on divergence drop the culprits and integrate the rest again."""
+    pending = list(batch)
+    dropped: list[tuple[PlannedSample, str]] = []
+    while pending:
+        try:
+            return _BatchResult(pending, simulate_samples(config, pending, on_progress), dropped)
+        except SimulationDiverged as error:
+            reason = _divergence_reason(error)
+            positions = set(_diverged_positions(error, len(pending)))
+            dropped.extend((s, reason) for p, s in enumerate(pending) if p in positions)
+            pending = [s for p, s in enumerate(pending) if p not in positions]
+    return _BatchResult([], None, dropped)
+
+
+def _init_worker(threads: int) -> None:
+    # Ctrl-C reaches the whole process group: only the parent handles it (and terminates us).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    torch.set_num_threads(threads)
+
+
+def _run_batch_in_worker(job: tuple[GenerationConfig, list[PlannedSample]]) -> _BatchResult:
+    return _run_batch(*job)
+
+
+def load_config(config: GenerationConfig | str | os.PathLike[str]) -> GenerationConfig:
+    """A config object, a YAML path, or the name of a shipped config (``paper``, ``quickstart``)."""
+    if isinstance(config, GenerationConfig):
+        config.validate("config")
+        return config
+    path = Path(config)
+    shipped = CONFIG_DIR / f"{path.name}.yaml"
+    if not path.exists() and str(config) == path.name and not path.suffix and shipped.exists():
+        path = shipped
+    return GenerationConfig.from_yaml(path)
+
+
+def generate_dataset(
+    config: GenerationConfig | str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    *,
+    overwrite: bool = False,
+    progress: bool = True,
+    workers: int = 1,
+    stream: TextIO | None = None,
+) -> GenerationReport:
+    """Generate (or resume generating) a dataset file.
+
+    Args:
+        config: A :class:`GenerationConfig`, a YAML path or a shipped config name.
+        out: Output HDF5 path; work goes to ``out.part`` until the file is complete, and
+            rerunning after an interruption resumes it.
+        overwrite: Replace an existing ``out`` (at the end) and restart a partial file.
+        progress: Show a progress bar with ETA (rich) and a summary line.
+        workers: Processes simulating batches in parallel, one torch thread each (CPU only;
+            1 = simulate in this process with torch's current thread setting). Small FFTs
+            gain little from intra-op threads, so on a CPU ``workers = cores`` is fastest.
+            Results agree with a single-process run to rounding, not always bit for bit.
+        stream: Text stream for progress and messages (default ``sys.stderr``).
+
+    Returns:
+        A :class:`GenerationReport`.
+
+    Raises:
+        ConfigError: Invalid config (before any work), an unavailable device, or workers > 1
+            on a GPU.
+        StoreError: ``out`` exists without ``overwrite``, or a partial file of another config.
+    """
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+    started = time.perf_counter()
+    config = load_config(config)
+    device = torch.device(config.device)
+    if device.type == "cuda" and not torch.cuda.is_available():
+        raise ConfigError(f"device = {config.device!r}: CUDA is not available on this machine")
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ConfigError(f"workers = {workers!r}: must be an integer >= 1")
+    if workers > 1 and device.type != "cpu":
+        raise ConfigError(f"workers = {workers}: parallel worker processes are for device 'cpu', not {config.device!r}")
+    samples = plan_samples(config)
+    console = Console(file=stream or sys.stderr, highlight=False)
+    columns = (
+        TextColumn("[bold]generate[/]"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("samples"),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+    )
+    with WaveStoreWriter(out, store_layout(config, samples), overwrite=overwrite) as writer:
+        n_resumed = writer.n_written + len(writer.dropped)
+        # only the samples still pending, in their planned batches (a resumed batch keeps the
+        # composition an uninterrupted run would integrate)
+        jobs = []
+        for batch in plan_batches(config, samples):
+            pending = [s for s, todo in zip(batch, writer.is_pending([s.index for s in batch])) if todo]
+            if pending:
+                jobs.append(pending)
+        with Progress(*columns, console=console, disable=not progress, transient=False) as bar:
+            task = bar.add_task("generate", total=len(samples), completed=n_resumed)
+
+            def save(result: _BatchResult) -> None:
+                # drop first: a crash before the write resumes with exactly the survivors,
+                # the batch an uninterrupted run integrates next
+                for reason in dict.fromkeys(r for _, r in result.dropped):
+                    writer.drop([s.index for s, r in result.dropped if r == reason], reason)
+                if result.kept:
+                    writer.write([s.index for s in result.kept], **result.fields)
+                bar.update(task, completed=writer.n_written + len(writer.dropped))
+
+            if workers == 1:
+                for job in jobs:
+                    done_before = writer.n_written + len(writer.dropped)
+                    size = len(job)
+
+                    def show(fraction: float, done_before: int = done_before, size: int = size) -> None:
+                        bar.update(task, completed=done_before + fraction * size)
+
+                    save(_run_batch(config, job, show if progress else None))
+            elif jobs:
+                context = multiprocessing.get_context("spawn")
+                pool = context.Pool(min(workers, len(jobs)), initializer=_init_worker, initargs=(1,))
+                try:
+                    for result in pool.imap(_run_batch_in_worker, [(config, job) for job in jobs]):
+                        save(result)
+                    pool.close()
+                except BaseException:
+                    pool.terminate()
+                    raise
+                finally:
+                    pool.join()
+        # this run's drops and those of an interrupted earlier run, in design order
+        dropped = [(samples[d.index], d.reason) for d in writer.dropped]
+        n_written = writer.n_written
+        path = writer.finalize()
+    elapsed = time.perf_counter() - started
+    for sample, reason in dropped:
+        console.print(
+            f"pinowave generate: dropped sample Lp = {sample.peak_wavelength:g} m, epsilon = {sample.steepness:g}, "
+            f"seed = {sample.seed}: {reason}",
+            soft_wrap=True,
+        )
+    if progress:
+        split_counts = _split_counts(samples, {s.index for s, _ in dropped})
+        console.print(
+            f"pinowave generate: wrote {n_written} of {len(samples)} samples to {path} in {elapsed:.1f} s"
+            f" ({n_resumed} resumed, {len(dropped)} dropped; split {split_counts})",
+            soft_wrap=True,
+        )
+    return GenerationReport(path, len(samples), n_written, n_resumed, dropped, elapsed)
+
+
+def _split_counts(samples: Sequence[PlannedSample], dropped_indices: set[int]) -> str:
+    counts = {name: 0 for name in SPLIT_CODES}
+    names = {code: name for name, code in SPLIT_CODES.items()}
+    for sample in samples:
+        if sample.index not in dropped_indices:
+            counts[names[sample.split]] += 1
+    return " / ".join(f"{count} {name}" for name, count in counts.items())
+
+
+class _ArgumentError(Exception):
+    pass
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line instead of usage + message + SystemExit
+        raise _ArgumentError(message)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="pinowave generate",
+        description="Generate a synthetic HOSM dataset with buoy and radar measurements (HDF5). "
+        "An interrupted run leaves OUT.part; rerunning the same command resumes it.",
+    )
+    parser.add_argument("--config", required=True, help="YAML config, or a shipped name: paper, quickstart")
+    parser.add_argument("--out", required=True, help="output HDF5 file")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing OUT and restart a partial file")
+    parser.add_argument("--device", help="torch device, overrides the config (cpu, cuda, cuda:1)")
+    parser.add_argument("--batch-size", type=int, help="samples integrated together, overrides the config")
+    parser.add_argument(
+        "--workers", type=int, default=1, help="CPU processes simulating in parallel, one thread each (default 1)"
+    )
+    parser.add_argument(
+        "--threads", type=int, help="torch threads of this process when --workers is 1 (default: torch's own choice)"
+    )
+    parser.add_argument("--quiet", action="store_true", help="no progress bar or summary (dropped samples are still listed)")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``pinowave generate --config CONFIG --out PATH.h5 [--overwrite] [--device D] [--batch-size N]
+    [--workers N] [--threads N] [--quiet]``.
+
+    Returns:
+        0 on success, 2 on a bad argument, config or output path (one line on stderr), 130
+        when interrupted (rerun the same command to resume).
+    """
+    try:
+        args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+    except _ArgumentError as error:
+        print(f"pinowave generate: error: {error}", file=sys.stderr)
+        return 2
+    except SystemExit as exit_request:  # --help
+        return int(exit_request.code or 0)
+    try:
+        config = load_config(args.config)
+        overrides: dict[str, object] = {}
+        if args.device is not None:
+            overrides["device"] = args.device
+        if args.batch_size is not None:
+            overrides["batch_size"] = args.batch_size
+        if overrides:
+            config = config.replace(**overrides)
+        if args.threads is not None:
+            if args.threads < 1:
+                raise ConfigError(f"--threads = {args.threads}: must be an integer >= 1")
+            torch.set_num_threads(args.threads)
+        generate_dataset(config, args.out, overwrite=args.overwrite, progress=not args.quiet, workers=args.workers)
+    except (ConfigError, StoreError, PhysicsInputError) as error:
+        print(f"pinowave generate: error: {error}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(
+            f"pinowave generate: interrupted; {args.out}.part keeps the finished samples, rerun the same command to resume",
+            file=sys.stderr,
+        )
+        return 130
+    return 0
+
+
+__all__ = [
+    "CONFIG_DIR",
+    "GenerationReport",
+    "PlannedSample",
+    "generate_dataset",
+    "load_config",
+    "main",
+    "peak_period",
+    "plan_batches",
+    "plan_samples",
+    "sample_seeds",
+    "simulate_samples",
+    "stratified_split",
+    "store_layout",
+]

@@ -1,0 +1,381 @@
+"""Generation config validation, the design (seeds, split), and ``pinowave generate`` end to end."""
+
+from __future__ import annotations
+
+import collections
+import json
+import math
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from pinowave.cli import main as cli_main
+from pinowave.data import generate
+from pinowave.data.config import ConfigError, GenerationConfig
+from pinowave.data.generate import (
+    generate_dataset,
+    load_config,
+    plan_batches,
+    plan_samples,
+    sample_seeds,
+    stratified_split,
+)
+from pinowave.data.store import StoreError, WaveStore
+from pinowave.physics.hosm import SimulationDiverged
+from pinowave.sensors import buoy_indices, shadow_mask
+from test_store import assert_same_h5_content
+
+# A tiny but physical design: 640 m periodic domain of 64 points (dx = 10 m), 60 saved,
+# 40 steps of 0.5 s, 2 Lp x 2 epsilon x 2 samples = 8 samples in batches of 2.
+TINY = {
+    "grid": {"domain_length": 640.0, "n_points": 64, "saved_points": 60, "dt_out": 0.5, "n_steps_out": 40},
+    "sea_states": {"peak_wavelengths": [100.0, 150.0], "steepnesses": [0.03, 0.08], "samples_per_combination": 2},
+    "physics": {"relaxation_periods": 2.0, "ramp_periods": 0.5},
+    "sensors": {"n_buoys": 3, "radar": {"antenna_height": 25.0, "interval": 2.0}},
+    "batch_size": 2,
+}
+
+
+def _write_yaml(path: Path, data: dict) -> Path:
+    path.write_text(yaml.safe_dump(data))
+    return path
+
+
+def _merge(base: dict, changes: dict) -> dict:
+    merged = json.loads(json.dumps(base))
+    for key, value in changes.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = _merge(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _one_torch_thread():
+    # Tiny FFTs only lose from intra-op threads, badly so on a shared machine.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def tiny_config() -> GenerationConfig:
+    return GenerationConfig.from_dict(TINY, "tiny")
+
+
+@pytest.fixture(scope="module")
+def tiny_reference(tmp_path_factory, tiny_config) -> Path:
+    """One uninterrupted run, shared by the tests that compare against it."""
+    path = tmp_path_factory.mktemp("reference") / "tiny.h5"
+    generate_dataset(tiny_config, path, progress=False)
+    return path
+
+
+# ---------------------------------------------------------------- config
+
+
+def test_paper_config_is_the_paper_design():
+    config = load_config("paper")
+    assert config == load_config(generate.CONFIG_DIR / "paper.yaml")
+    assert config.n_samples == 1056
+    assert config.sea_states.peak_wavelengths == tuple(float(v) for v in range(100, 201, 10))
+    assert config.sea_states.steepnesses == (0.02, 0.03, 0.04, 0.05, 0.06, 0.07, 0.08, 0.09, 0.1, 0.11, 0.12, 0.13)
+    assert config.grid.dx == pytest.approx(3.90625)
+    assert config.buoy_grid_indices() == buoy_indices(500).tolist()
+    assert config.calibration_grid_index() == 249
+    assert config.calibration_grid_index() * config.grid.dx == pytest.approx(973.61, abs=1.0)
+    assert GenerationConfig.from_json(config.to_json()) == config
+
+
+def test_quickstart_config_fits_the_pino_padding():
+    config = load_config("quickstart")
+    layout = generate.store_layout(config, plan_samples(config))
+    assert 116 <= layout.grid.nx <= 244 and 116 <= layout.grid.nt <= 244
+    assert 10 <= config.n_samples <= 100
+
+
+@pytest.mark.parametrize(
+    "changes, message",
+    [
+        ({"depth": -5.0}, "depth = -5.0: must be a positive number"),
+        ({"depth": 0}, "depth = 0.0: must be a positive"),
+        ({"sea_states": {"steepnesses": [0.05, 0.25]}}, r"sea_states.steepnesses = 0.25: must lie in \(0, 0.2\]"),
+        ({"sea_states": {"steepnesses": [0.0]}}, r"sea_states.steepnesses = 0.0: must lie in \(0, 0.2\]"),
+        ({"sea_states": {"peak_wavelengths": [60.0]}}, "peak_wavelengths = 60.0: not resolved by the grid: fewer than 8 points"),
+        ({"sea_states": {"peak_wavelengths": [700.0]}}, "peak_wavelengths = 700.0: longer than the domain"),
+        ({"sea_states": {"peak_wavelengths": {"start": 100, "stop": 150, "step": 20}}}, "not a whole number of steps"),
+        ({"sensors": {"buoy_positions": [100.0, 900.0]}}, r"sensors.buoy_positions = 900.0: outside the saved window \[0, 590\] m"),
+        ({"sensors": {"buoy_positions": [-1.0]}}, "sensors.buoy_positions = -1.0: outside the saved window"),
+        ({"sensors": {"n_buoys": 40}}, "sensors.n_buoys = 40: more buoys than points in the central region"),
+        ({"sensors": {"radar": {"interval": 0.75}}}, "sensors.radar.interval = 0.75: not a multiple of the output step grid.dt_out = 0.5 s"),
+        ({"physics": {"dt": 0.3}}, "grid.dt_out = 0.5: not a multiple of the HOSM step physics.dt = 0.3 s"),
+        ({"grid": {"saved_points": 65}}, "grid.saved_points = 65: more than grid.n_points = 64"),
+        ({"split": {"train": 0.7}}, "split = .*: fractions sum to 1.1, not 1"),
+        ({"sensors": {"radar": {"antena_height": 30.0}}}, "unknown key 'sensors.radar.antena_height'; did you mean 'antenna_height'"),
+        ({"batchsize": 4}, "unknown key 'batchsize'; did you mean 'batch_size'"),
+        ({"grid": {"n_points": "many"}}, "grid.n_points = 'many': expected an integer"),
+        ({"sensors": {"radar": {"antenna_height": 5.0}}}, "sensors.radar.antenna_height = 5.0: not above 2 Hs"),
+        ({"physics": {"truncation": "fast"}}, "physics.truncation = 'fast': expected one of consistent, full"),
+        ({"dtype": "float16"}, "dtype = 'float16': expected one of float32, float64"),
+        ({"device": "toaster"}, "device = 'toaster': not a torch device"),
+        ({"batch_size": 0}, "batch_size = 0: must be an integer >= 1"),
+    ],
+)
+def test_bad_config_is_refused_before_any_work(tmp_path, capsys, changes, message):
+    config_path = _write_yaml(tmp_path / "bad.yaml", _merge(TINY, changes))
+    with pytest.raises(ConfigError, match=message):
+        GenerationConfig.from_yaml(config_path)
+    out = tmp_path / "out.h5"
+    assert generate.main(["--config", str(config_path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err and f"{config_path}: " in err
+    assert not list(tmp_path.glob("out.h5*")), "nothing may be written for a bad config"
+
+
+def test_bad_yaml_and_arguments(tmp_path, capsys):
+    broken = tmp_path / "broken.yaml"
+    broken.write_text("grid: [1, 2\n")
+    assert generate.main(["--config", str(broken), "--out", str(tmp_path / "a.h5")]) == 2
+    assert "not valid YAML" in capsys.readouterr().err
+    assert generate.main(["--config", str(tmp_path / "missing.yaml"), "--out", str(tmp_path / "a.h5")]) == 2
+    assert "no such config file" in capsys.readouterr().err
+    assert generate.main(["--config", "paper"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--out" in err
+    assert generate.main(["--config", "paper", "--out", "x.h5", "--batch-size", "zero"]) == 2
+    assert "invalid int value" in capsys.readouterr().err
+    assert generate.main(["--help"]) == 0
+    assert "--overwrite" in capsys.readouterr().out
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="needs a machine without CUDA")
+def test_unavailable_device_is_a_config_error(tmp_path, capsys):
+    config_path = _write_yaml(tmp_path / "tiny.yaml", TINY)
+    assert generate.main(["--config", str(config_path), "--out", str(tmp_path / "a.h5"), "--device", "cuda"]) == 2
+    assert "CUDA is not available" in capsys.readouterr().err
+    assert not list(tmp_path.glob("a.h5*"))
+
+
+# ---------------------------------------------------------------- design: split, seeds, batches
+
+
+def test_paper_split_is_stratified_634_211_211():
+    samples = plan_samples(load_config("paper"))
+    assert collections.Counter(s.split for s in samples) == {0: 634, 1: 211, 2: 211}
+    per_stratum = collections.defaultdict(collections.Counter)
+    for sample in samples:
+        per_stratum[(sample.peak_wavelength, sample.steepness)][sample.split] += 1
+    assert len(per_stratum) == 132
+    for counts in per_stratum.values():
+        assert 4 <= counts[0] <= 5 and 1 <= counts[1] <= 2 and 1 <= counts[2] <= 2
+
+
+@pytest.mark.parametrize("sizes", [[8] * 13, [5, 7, 3, 10, 1, 1, 6], [20]])
+@pytest.mark.parametrize("fractions", [(0.6, 0.2, 0.2), (0.5, 0.5, 0.0), (0.34, 0.33, 0.33)])
+def test_stratified_split_properties(sizes, fractions):
+    strata = [label for label, size in enumerate(sizes) for _ in range(size)]
+    split = stratified_split(strata, fractions, seed=3)
+    n = len(strata)
+    totals = np.bincount(split, minlength=3)
+    assert totals.sum() == n
+    np.testing.assert_array_less(np.abs(totals - np.asarray(fractions) * n), 1.0 + 1e-9)
+    for label, size in enumerate(sizes):
+        counts = np.bincount(split[np.asarray(strata) == label], minlength=3)
+        # each stratum within one sample of its share (at most one extra per split and stratum)
+        assert np.all(counts >= np.floor(np.asarray(fractions) * size + 1e-9) - 1e-9)
+        assert np.all(counts <= np.ceil(np.asarray(fractions) * size - 1e-9) + 1)
+    assert np.array_equal(split, stratified_split(strata, fractions, seed=3))
+
+
+def test_split_seed_changes_assignment_not_counts():
+    strata = [i // 8 for i in range(96)]
+    a, b = stratified_split(strata, (0.6, 0.2, 0.2), 0), stratified_split(strata, (0.6, 0.2, 0.2), 1)
+    assert not np.array_equal(a, b)
+    assert np.array_equal(np.bincount(a), np.bincount(b))
+
+
+def test_seeds_are_distinct_and_independent_of_the_rest_of_the_design():
+    paper = plan_samples(load_config("paper"))
+    seeds = [s.seed for s in paper]
+    assert len(set(seeds)) == len(seeds)
+    smaller = GenerationConfig.from_dict({"sea_states": {"peak_wavelengths": [150.0], "steepnesses": [0.05]}})
+    for sample in plan_samples(smaller):
+        twin = next(s for s in paper if (s.peak_wavelength, s.steepness, s.replicate) == (150.0, 0.05, sample.replicate))
+        assert (sample.seed, sample.noise_seed) == (twin.seed, twin.noise_seed)
+    assert sample_seeds(0, 150.0, 0.05, 0) != sample_seeds(1, 150.0, 0.05, 0)
+
+
+def test_batches_share_a_peak_wavelength(tiny_config):
+    samples = plan_samples(tiny_config)
+    batches = plan_batches(tiny_config, samples)
+    assert sorted(s.index for batch in batches for s in batch) == list(range(len(samples)))
+    for batch in batches:
+        assert len(batch) <= tiny_config.batch_size and len({s.peak_wavelength for s in batch}) == 1
+
+
+# ---------------------------------------------------------------- end to end
+
+
+def test_generated_file_contents(tiny_config, tiny_reference):
+    store = WaveStore(tiny_reference)
+    samples = plan_samples(tiny_config)
+    assert len(store) == len(samples) == 8
+    assert store.cases == {"buoy", "radar"} and store.has_ground_truth
+    assert store.grid.nx == 60 and store.grid.nt == 40 and store.grid.dx == pytest.approx(10.0)
+    assert store.radar.t.tolist() == [2.0 * j for j in range(10)]
+    np.testing.assert_array_equal(store.metadata.seed, [s.seed for s in samples])
+    np.testing.assert_array_equal(store.metadata.split, [s.split for s in samples])
+    np.testing.assert_allclose(store.metadata.hs, [s.steepness * s.peak_wavelength / math.pi for s in samples])
+    assert np.bincount(store.metadata.split, minlength=3).tolist() == np.bincount([s.split for s in samples], minlength=3).tolist()
+    assert store.generator_config == json.loads(tiny_config.to_json())
+    x = torch.as_tensor(store.grid.x)
+    for i in range(len(store)):
+        sample = store.read(i, check_finite=True)
+        eta = sample["eta"]
+        np.testing.assert_array_equal(sample["buoy_eta"], eta[store.buoy_index])
+        np.testing.assert_array_equal(sample["calibration_eta"], eta[store.calibration_index])
+        xi = sample["radar_intensity"]
+        assert xi.shape == (60, 10) and xi.min() >= 0.0 and xi.max() <= 1.0
+        dark = shadow_mask(torch.as_tensor(eta[:, ::4], dtype=torch.float64), x, antenna_height=25.0).numpy()
+        assert (xi[dark] == 0).all()
+        # Hs of the saved, nonlinearly evolved field stays close to the requested one
+        hs_saved = 4.0 * eta.std()
+        assert hs_saved == pytest.approx(store.metadata.hs[i], rel=0.15)
+        k_p = 2 * math.pi / store.metadata.peak_wavelength[i]
+        assert k_p * hs_saved / 2 == pytest.approx(store.metadata.steepness[i], rel=0.15)
+
+
+def test_xarray_reads_generated_file(tiny_reference):
+    xr = pytest.importorskip("xarray")
+    with xr.open_dataset(tiny_reference, engine="h5netcdf") as dataset:
+        assert dataset["x"].attrs["units"] == "m" and dataset["t"].attrs["units"] == "s"
+        assert dataset["eta"].dims == ("sample", "x", "t")
+        np.testing.assert_array_equal(dataset["eta"].values[3], WaveStore(tiny_reference).read(3, "eta")["eta"])
+
+
+def test_generation_is_deterministic(tmp_path, tiny_config, tiny_reference):
+    again = tmp_path / "again.h5"
+    generate_dataset(tiny_config, again, progress=False)
+    assert_same_h5_content(tiny_reference, again)
+
+
+def test_interrupted_run_resumes_to_identical_file(tmp_path, monkeypatch, tiny_config, tiny_reference):
+    real_simulate = generate.simulate
+    calls = []
+
+    def crash_on_third_batch(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt("simulated Ctrl-C")
+        return real_simulate(*args, **kwargs)
+
+    config_path = _write_yaml(tmp_path / "tiny.yaml", TINY)
+    out = tmp_path / "tiny.h5"
+    monkeypatch.setattr(generate, "simulate", crash_on_third_batch)
+    assert cli_main(["generate", "--config", str(config_path), "--out", str(out), "--quiet"]) == 130
+    assert not out.exists() and Path(f"{out}.part").exists()
+    monkeypatch.setattr(generate, "simulate", real_simulate)
+    report = generate_dataset(config_path, out, progress=False)
+    assert report.n_resumed == 4 and report.n_written == 8
+    assert not Path(f"{out}.part").exists()
+    assert_same_h5_content(tiny_reference, out)
+
+
+def test_partial_file_of_another_config_is_refused(tmp_path, monkeypatch, capsys):
+    out = tmp_path / "tiny.h5"
+
+    def crash(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(generate, "simulate", crash)
+    first = _write_yaml(tmp_path / "a.yaml", TINY)
+    assert generate.main(["--config", str(first), "--out", str(out), "--quiet"]) == 130
+    second = _write_yaml(tmp_path / "b.yaml", _merge(TINY, {"sea_states": {"base_seed": 7}}))
+    capsys.readouterr()
+    assert generate.main(["--config", str(second), "--out", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "generator config key sea_states.base_seed is 0 there, 7 now" in err and err.count("\n") == 1
+    assert generate.main(["--config", str(first), "--out", str(out), "--quiet", "--batch-size", "4"]) == 2
+    assert "batch_size is 2 there, 4 now" in capsys.readouterr().err
+
+
+def test_existing_output_needs_overwrite(tmp_path, capsys, tiny_reference):
+    out = tmp_path / "tiny.h5"
+    out.write_bytes(tiny_reference.read_bytes())
+    config_path = _write_yaml(tmp_path / "tiny.yaml", TINY)
+    assert generate.main(["--config", str(config_path), "--out", str(out), "--quiet"]) == 2
+    assert "already exists; pass --overwrite" in capsys.readouterr().err
+    with pytest.raises(StoreError, match="already exists"):
+        generate_dataset(config_path, out, progress=False)
+
+
+def test_diverged_samples_are_dropped_and_reported(tmp_path, monkeypatch, capsys, tiny_config, tiny_reference):
+    samples = plan_samples(tiny_config)
+    victim = samples[5]
+    real_simulate = generate.simulate
+
+    def diverge_victim(eta0, phis0, **kwargs):
+        # the victim's initial sea is recognised by its own (unbatched) linear sea state
+        victim_eta0, _ = generate.linear_sea_state(
+            victim.peak_wavelength, victim.steepness, nx=64, dx=10.0, depth=500.0, seed=victim.seed
+        )
+        matches = [i for i in range(eta0.shape[0]) if torch.allclose(eta0[i], victim_eta0)]
+        if matches:
+            raise SimulationDiverged(matches, 12.5)
+        return real_simulate(eta0, phis0, **kwargs)
+
+    monkeypatch.setattr(generate, "simulate", diverge_victim)
+    out = tmp_path / "tiny.h5"
+    report = generate_dataset(tiny_config, out, progress=True)
+    assert [s.index for s, _ in report.dropped] == [victim.index]
+    err = capsys.readouterr().err
+    assert f"dropped sample Lp = 150 m, epsilon = {victim.steepness:g}, seed = {victim.seed}" in err
+    store, reference = WaveStore(out), WaveStore(tiny_reference)
+    assert len(store) == 7 and victim.seed not in store.metadata.seed
+    kept = [s.index for s in samples if s.index != victim.index]
+    np.testing.assert_array_equal(store.metadata.split, reference.metadata.split[kept])
+    with h5py.File(out, "r") as file:
+        record = json.loads(file.attrs["dropped_samples"])
+    assert record == [
+        {"peak_wavelength": 150.0, "steepness": victim.steepness, "seed": victim.seed, "reason": "simulation diverged at t = 12.50 s"}
+    ]
+    # samples batched with the victim are integrated again without it
+    partner = next(s for s in plan_batches(tiny_config, samples) if victim in s)
+    for sample in partner:
+        if sample is not victim:
+            new_index = kept.index(sample.index)
+            np.testing.assert_allclose(store.read(new_index, "eta")["eta"], reference.read(sample.index, "eta")["eta"], atol=1e-4)
+
+
+@pytest.mark.slow
+def test_worker_processes_give_the_same_file(tmp_path, tiny_config, tiny_reference):
+    out = tmp_path / "parallel.h5"
+    report = generate_dataset(tiny_config, out, progress=False, workers=2)
+    assert report.n_written == 8
+    store, reference = WaveStore(out), WaveStore(tiny_reference)
+    for i in range(len(store)):
+        for name, values in reference.read(i).items():
+            np.testing.assert_allclose(store.read(i, name)[name], values, rtol=0, atol=1e-5 * max(1.0, np.abs(values).max()))
+
+
+def test_workers_argument_is_checked(tmp_path, tiny_config, capsys):
+    with pytest.raises(ConfigError, match="workers = 0: must be an integer >= 1"):
+        generate_dataset(tiny_config, tmp_path / "a.h5", workers=0)
+    config_path = _write_yaml(tmp_path / "tiny.yaml", TINY)
+    assert generate.main(["--config", str(config_path), "--out", str(tmp_path / "a.h5"), "--threads", "0"]) == 2
+    assert "--threads = 0" in capsys.readouterr().err
+    assert not list(tmp_path.glob("a.h5*"))
+
+
+@pytest.mark.slow
+def test_quickstart_generates(tmp_path):
+    report = generate_dataset("quickstart", tmp_path / "quickstart.h5", progress=False)
+    store = WaveStore(report.path)
+    assert len(store) == load_config("quickstart").n_samples and not report.dropped
+    store.check_finite()
