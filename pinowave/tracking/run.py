@@ -13,7 +13,7 @@ from mlflow.entities import Param
 from pinowave.tracking.logger import EpochMLFlowLogger, flatten_config
 from pinowave.tracking.settings import MlflowSettings, resolve_tracking_uri
 
-__all__ = ["CONFIG_ARTIFACT", "start_run"]
+__all__ = ["CONFIG_ARTIFACT", "existing_run", "start_run"]
 
 CONFIG_ARTIFACT = "config.yaml"
 """Artifact name of the resolved config; ``pinowave fit --config`` accepts it as is."""
@@ -27,8 +27,9 @@ def start_run(
     config: Mapping[str, Any],
     *,
     tags: Mapping[str, str] | None = None,
+    resume_run_id: str | None = None,
 ) -> EpochMLFlowLogger:
-    """Create the run and log the resolved config (flattened params and ``config.yaml``).
+    """Create (or continue) the run and log the resolved config (params and ``config.yaml``).
 
     Call on rank 0 only (other ranks leave the logger's run unset; Lightning logs on rank 0).
 
@@ -37,9 +38,13 @@ def start_run(
         config: The whole resolved config (nested dict, as ``--print_config`` shows it).
         tags: Extra tags (e.g. ``mlflow.parentRunId``, which nests the run under a study's
             parent run in the UI), on top of ``settings.tags``; set when the run is created.
+        resume_run_id: Continue this existing run (a fit resumed from one of its checkpoints):
+            metrics go on at the next epochs. MLflow params cannot change, so config values
+            that differ from the logged ones (typically ``trainer.max_epochs``) are recorded
+            in the tag ``pinowave.resume_changes`` instead.
 
     Returns:
-        A logger bound to the new run (``logger.run_id``).
+        A logger bound to the run (``logger.run_id``).
     """
     all_tags = {str(k): str(v) for k, v in {**settings.tags, **(tags or {})}.items()}
     logger = EpochMLFlowLogger(
@@ -47,9 +52,19 @@ def start_run(
         run_name=settings.run_name,
         tracking_uri=resolve_tracking_uri(settings.tracking_uri),
         tags=all_tags or None,
+        run_id=resume_run_id,
     )
     client, run_id = logger.experiment, logger.run_id
-    params = [Param(key, value[:_MAX_PARAM_LENGTH]) for key, value in flatten_config(config).items()]
+    flat = {key: value[:_MAX_PARAM_LENGTH] for key, value in flatten_config(config).items()}
+    if resume_run_id is not None:
+        logged = client.get_run(run_id).data.params
+        changes = {key: value for key, value in flat.items() if key in logged and logged[key] != value}
+        if changes:
+            record = "; ".join(f"{key}: {logged[key]} -> {value}" for key, value in changes.items())
+            client.set_tag(run_id, "pinowave.resume_changes", record[:_MAX_PARAM_LENGTH])
+        flat = {key: value for key, value in flat.items() if key not in logged}
+        client.update_run(run_id, status="RUNNING")
+    params = [Param(key, value) for key, value in flat.items()]
     for start in range(0, len(params), _BATCH):
         client.log_batch(run_id, params=params[start : start + _BATCH])
     with tempfile.TemporaryDirectory(prefix="pinowave-config-") as scratch:
@@ -57,3 +72,14 @@ def start_run(
         path.write_text(yaml.safe_dump(dict(config), sort_keys=False))
         client.log_artifact(run_id, str(path))
     return logger
+
+
+def existing_run(tracking_uri: str, run_id: str) -> bool:
+    """Whether ``run_id`` names a (not deleted) run of the store at ``tracking_uri``."""
+    from mlflow import MlflowClient
+    from mlflow.exceptions import MlflowException
+
+    try:
+        return MlflowClient(tracking_uri).get_run(run_id).info.lifecycle_stage == "active"
+    except MlflowException:
+        return False

@@ -41,12 +41,12 @@ from lightning.pytorch.utilities.rank_zero import rank_zero_only
 from pinowave.data.datamodule import WaveDataModule
 from pinowave.tracking.callback import TestArtifacts
 from pinowave.tracking.models import log_model
-from pinowave.tracking.run import start_run
+from pinowave.tracking.run import existing_run, start_run
 from pinowave.tracking.settings import MlflowSettings, resolve_tracking_uri
 from pinowave.tracking.summary import print_summary
 from pinowave.training.callbacks import BEST_EPOCH_KEY, BEST_PREFIX, EPOCHS_RUN_KEY, FitHistory
-from pinowave.training.errors import TrainingConfigError, user_errors
-from pinowave.training.module import PINOModule
+from pinowave.training.errors import TrainingConfigError, one_line, user_errors
+from pinowave.training.module import PINOModule, load_checkpoint
 
 __all__ = ["FitResult", "PinowaveCLI", "main"]
 
@@ -190,6 +190,8 @@ class PinowaveCLI(LightningCLI):
         checkpoint = self._get(self.config_init, "checkpoint")
         if checkpoint is not None and checkpoint.dirpath is None:
             checkpoint.dirpath = os.path.realpath(self._checkpoint_dir(trainer_config))
+        if self.mlflow_logger is not None and checkpoint is not None:
+            self.mlflow_logger.experiment.set_tag(self.mlflow_logger.run_id, "pinowave.checkpoint_dir", checkpoint.dirpath)
         kwargs["callbacks"] = callbacks
         return super().instantiate_trainer(**kwargs)
 
@@ -212,10 +214,29 @@ class PinowaveCLI(LightningCLI):
             # Other DDP ranks never log; Lightning gives them a dummy experiment.
             return MLFlowLogger(experiment_name=settings.experiment_name, tracking_uri=self.tracking_uri)
         tags = {"pinowave.command": self.subcommand or "fit"}
-        self.mlflow_logger = start_run(settings, self.resolved_config(), tags=tags)
+        resumed = self._resumed_checkpoint()
+        resume_run_id = resumed.parent.name if resumed is not None else None
+        if resume_run_id is not None and not existing_run(self.tracking_uri, resume_run_id):
+            resume_run_id = None
+        self.mlflow_logger = start_run(settings, self.resolved_config(), tags=tags, resume_run_id=resume_run_id)
         return self.mlflow_logger
 
+    def _resumed_checkpoint(self) -> Path | None:
+        """The checkpoint a ``fit`` resumes from, if any."""
+        if self.subcommand != "fit":
+            return None
+        ckpt_path = self.config["fit"].get("ckpt_path")
+        return Path(ckpt_path).resolve() if ckpt_path and Path(ckpt_path).is_file() else None
+
     def _checkpoint_dir(self, trainer_config: Any) -> Path:
+        """Where checkpoints go: the resumed run's folder, else ``<root>/checkpoints/<run id>``.
+
+        Resuming in the same folder lets ModelCheckpoint restore its best-k bookkeeping, so
+        the best epoch stays the best over the whole fit, before and after the resume.
+        """
+        resumed = self._resumed_checkpoint()
+        if resumed is not None:
+            return resumed.parent
         root = Path(trainer_config.get("default_root_dir") or os.getcwd())
         run = self.mlflow_logger.run_id if self.mlflow_logger is not None else None
         return root / "checkpoints" / (run or datetime.now().strftime("%Y%m%d-%H%M%S-%f"))
@@ -314,10 +335,11 @@ class PinowaveCLI(LightningCLI):
 
     def _log_best_model(self, best_checkpoint: str | None, model: PINOModule, datamodule: WaveDataModule) -> str:
         """Log the best weights (or the current ones without a checkpoint) as the run's model."""
+        layout = datamodule.layout()
         if best_checkpoint:
-            model = PINOModule.load_from_checkpoint(best_checkpoint, map_location="cpu", weights_only=True)
+            model, layout = load_checkpoint(best_checkpoint)
         hparams = {k: v for k, v in model.hparams.items() if not k.startswith("_")}
-        metadata = {"model": hparams, "data": datamodule.layout()}
+        metadata = {"model": hparams, "data": layout}
         settings = self.mlflow_settings
         return log_model(
             model.reconstructor,
@@ -354,12 +376,6 @@ def _floats(metrics: Any) -> dict[str, float]:
         elif isinstance(value, (int, float)) and not isinstance(value, bool):
             floats[name] = float(value)
     return floats
-
-
-def one_line(error: BaseException) -> str:
-    """An error message collapsed to one line (jsonargparse messages span several)."""
-    text = " ".join(part.strip() for part in str(error).splitlines() if part.strip())
-    return text or type(error).__name__
 
 
 def main(argv: Sequence[str] | None = None) -> int:

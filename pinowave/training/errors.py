@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["ReconstructionError", "TrainingConfigError", "user_errors"]
+__all__ = ["CheckpointError", "ReconstructionError", "TrainingConfigError", "one_line", "user_errors"]
 
 
 class TrainingConfigError(ValueError):
@@ -10,6 +10,10 @@ class TrainingConfigError(ValueError):
 
     The message is one line naming the key or file at fault.
     """
+
+
+class CheckpointError(ValueError):
+    """A file that is not a readable pinowave checkpoint (one line naming the file)."""
 
 
 class ReconstructionError(ValueError):
@@ -33,6 +37,7 @@ def user_errors() -> tuple[type[BaseException], ...]:
 
     return (
         TrainingConfigError,
+        CheckpointError,
         ReconstructionError,
         StoreError,
         DataConfigError,
@@ -43,3 +48,9 @@ def user_errors() -> tuple[type[BaseException], ...]:
         PhysicsInputError,
         ModelLoadError,
     )
+
+
+def one_line(error: BaseException) -> str:
+    """An error message collapsed to one line (jsonargparse messages span several)."""
+    text = " ".join(part.strip() for part in str(error).splitlines() if part.strip())
+    return text or type(error).__name__

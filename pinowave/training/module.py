@@ -8,6 +8,7 @@ Batches are the dicts of :mod:`pinowave.data.datamodule`.
 
 from __future__ import annotations
 
+import pickle
 import time
 from typing import Any, Literal
 
@@ -19,10 +20,14 @@ from torch import Tensor, nn
 from pinowave.metrics import SSP, ssp
 from pinowave.models import PINO, count_weights
 from pinowave.physics.regions import central_slices
+from pinowave.training.errors import CheckpointError
 from pinowave.training.loss import LOSS_TERMS, PINOLoss
 from pinowave.training.reconstructor import WaveReconstructor
 
-__all__ = ["PINOModule", "TEST_TABLE_COLUMNS"]
+__all__ = ["DATA_LAYOUT_KEY", "PINOModule", "TEST_TABLE_COLUMNS", "load_checkpoint"]
+
+DATA_LAYOUT_KEY = "pinowave_data_layout"
+"""Checkpoint entry with the data layout (``WaveDataModule.layout()``) the model was trained on."""
 
 STAGES = ("train", "val", "test")
 FIELDS = ("eta", "phis")
@@ -196,6 +201,12 @@ class PINOModule(LightningModule):
         eta, phis = self.reconstructor.fields(batch["input"])
         return {"sample": batch["sample"], "eta": eta, "phis": phis}
 
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        # What a measurement file must match to be reconstructed by these weights.
+        datamodule = getattr(self.trainer, "datamodule", None)
+        if datamodule is not None and hasattr(datamodule, "layout"):
+            checkpoint[DATA_LAYOUT_KEY] = datamodule.layout()
+
     # ------------------------------------------------------------------ epoch hooks
     def on_train_epoch_start(self) -> None:
         self._epoch_started = time.perf_counter()
@@ -246,3 +257,29 @@ class PINOModule(LightningModule):
         samples = local["sample"].cpu().numpy()
         _, first = np.unique(samples, return_index=True)
         return {name: local[name].cpu().numpy()[first] for name in TEST_TABLE_COLUMNS}
+
+
+def load_checkpoint(path: str) -> tuple[PINOModule, dict[str, Any]]:
+    """A trained module (eval mode, CPU) and the data layout it was trained on.
+
+    Loads with ``weights_only=True``: a pinowave checkpoint holds tensors and plain values only.
+
+    Args:
+        path: A checkpoint written by a pinowave ``fit``.
+
+    Returns:
+        ``(module, layout)``; ``layout`` is the ``WaveDataModule.layout()`` dict of training.
+
+    Raises:
+        CheckpointError: If the file cannot be read as a pinowave checkpoint.
+    """
+    try:
+        checkpoint = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+    except (OSError, RuntimeError, pickle.UnpicklingError, ValueError) as error:
+        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise CheckpointError(f"{path}: not a readable checkpoint ({reason})") from None
+    layout = checkpoint.get(DATA_LAYOUT_KEY) if isinstance(checkpoint, dict) else None
+    if layout is None or "hyper_parameters" not in checkpoint:
+        raise CheckpointError(f"{path}: not a pinowave checkpoint (no {DATA_LAYOUT_KEY!r} entry)")
+    module = PINOModule.load_from_checkpoint(path, map_location="cpu", weights_only=True)
+    return module.eval(), dict(layout)

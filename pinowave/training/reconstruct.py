@@ -1,0 +1,234 @@
+"""``pinowave reconstruct``: wave fields from a measurement file with a trained model.
+
+::
+
+    pinowave reconstruct --model checkpoints/<run>/best-052.ckpt --input buoys.h5 --out fields.h5
+    pinowave reconstruct --model runs:/<run_id>/model --input buoys.h5 --out fields.h5
+
+The input is any wave store with the measurements of the model's case (ground truth is not
+needed and not used). The output is a wave store of the same schema on the model's grid
+(the input subsampled as in training) whose ``eta`` and ``phis`` are the reconstructions,
+with the measurements that went in, the input's sample metadata and split, and the source
+attribute naming the model. The reconstruction time of each sample goes to
+``<out>.times.csv`` (sample, reconstruction_time_s); it is measured per batch after one
+warm-up batch and divided by the batch size (default 1, so it is the latency of one sample).
+
+Both files appear complete or not at all: the store is written to ``<out>.part`` and renamed
+when done, the table likewise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from pinowave.training.errors import ReconstructionError, one_line, user_errors
+
+__all__ = ["main", "reconstruct"]
+
+
+def reconstruct(
+    model: str,
+    input_path: str | Path,
+    out: str | Path,
+    *,
+    batch_size: int = 1,
+    device: str | None = None,
+    tracking_uri: str | None = None,
+    overwrite: bool = False,
+) -> dict[str, float]:
+    """Reconstruct every sample of ``input_path`` and write ``out`` (see the module docstring).
+
+    Args:
+        model: A pinowave checkpoint file, or an MLflow model URI (``runs:/<id>/model``,
+            ``models:/<name>/<version>``) or local MLflow model folder.
+        input_path: Wave store with the measurements of the model's case.
+        out: Output wave store (``.h5``); ``<out>.times.csv`` is written next to it.
+        batch_size: Samples per forward pass.
+        device: ``"cpu"``, ``"cuda"``, ...; default: CUDA when available.
+        tracking_uri: MLflow tracking URI for ``runs:/`` and ``models:/`` URIs.
+        overwrite: Replace an existing ``out``.
+
+    Returns:
+        ``{"samples": n, "mean_time_s": ..., "max_time_s": ...}``.
+
+    Raises:
+        ReconstructionError, StoreError, DataConfigError, CheckpointError, ModelLoadError:
+            bad arguments or inputs, with a one-line message; nothing is written then.
+    """
+    from pinowave.data.datamodule import WaveDataModule
+
+    out = Path(out)
+    input_path = Path(input_path)
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
+        raise ReconstructionError(f"--batch_size must be a positive integer, got {batch_size!r}")
+    if out.exists() and not overwrite:
+        raise ReconstructionError(f"{out}: already exists; pass --overwrite to replace it")
+    if input_path.exists() and out.exists() and out.resolve() == input_path.resolve():
+        raise ReconstructionError(f"{out}: the output would overwrite the input")
+    if out.suffix in {".csv", ".part"}:
+        raise ReconstructionError(f"{out}: choose an .h5 output path")
+
+    reconstructor, layout, source = _load(model, tracking_uri)
+    data = WaveDataModule(
+        str(input_path),
+        case=layout["case"],
+        x_stride=int(layout.get("x_stride", 1)),
+        t_stride=int(layout.get("t_stride", 1)),
+        batch_size=batch_size,
+        predict_split="all",
+    )
+    data.check_layout(layout, what=f"the model {model}")
+    target = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
+    reconstructor = reconstructor.to(target).eval()
+
+    loader = data.predict_dataloader()
+    eta = np.empty((len(data.dataset("predict")), data.nx, data.nt), np.float32)
+    phis = np.empty_like(eta)
+    times = np.empty(eta.shape[0])
+    inputs, calibration = [], []
+    row = 0
+    warmed_up = False
+    for batch in loader:
+        measurements = batch["input"].to(target)
+        if not warmed_up:
+            reconstructor.fields(measurements)  # first call pays for allocations and FFT plans
+            warmed_up = True
+        _synchronize(target)
+        started = time.perf_counter()
+        eta_batch, phis_batch = reconstructor.fields(measurements)
+        _synchronize(target)
+        n = measurements.shape[0]
+        times[row : row + n] = (time.perf_counter() - started) / n
+        eta[row : row + n] = eta_batch.cpu().numpy()
+        phis[row : row + n] = phis_batch.cpu().numpy()
+        inputs.append(batch["input"].numpy())
+        calibration.append(batch["eta_cal"].numpy())
+        row += n
+    if not np.isfinite(eta).all() or not np.isfinite(phis).all():
+        raise ReconstructionError(f"{model}: the reconstruction of {input_path} is not finite (NaN/inf); nothing written")
+
+    _write_output(out, data, np.concatenate(inputs), np.concatenate(calibration), eta, phis, times, source)
+    return {"samples": float(eta.shape[0]), "mean_time_s": float(times.mean()), "max_time_s": float(times.max())}
+
+
+def _load(model: str, tracking_uri: str | None) -> tuple[torch.nn.Module, dict, str]:
+    """The reconstructor, the data layout it expects, and a provenance string."""
+    from pinowave.tracking.models import load_logged_model
+    from pinowave.training.module import load_checkpoint
+
+    path = Path(model)
+    if path.is_file():
+        module, layout = load_checkpoint(str(path))
+        return module.reconstructor, layout, f"pinowave reconstruct, checkpoint {path.resolve()}"
+    if path.is_dir() and not (path / "MLmodel").is_file():
+        raise ReconstructionError(f"{model}: a folder without an MLmodel file is no MLflow model")
+    if not path.exists() and "://" not in model and not model.startswith(("runs:/", "models:/")):
+        raise ReconstructionError(f"{model}: no such checkpoint file or MLflow model URI")
+    module, metadata = load_logged_model(model, tracking_uri)
+    return module, dict(metadata["data"]), f"pinowave reconstruct, MLflow model {model}"
+
+
+def _synchronize(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _write_output(
+    out: Path,
+    data,
+    measurements: np.ndarray,
+    calibration: np.ndarray,
+    eta: np.ndarray,
+    phis: np.ndarray,
+    times: np.ndarray,
+    source: str,
+) -> None:
+    """Write the reconstruction store and the time table, each complete or not at all."""
+    from dataclasses import replace
+
+    from pinowave.data.store import Grid, StoreLayout, WaveStoreWriter
+    from pinowave.tracking.callback import write_table
+
+    store = data.store
+    samples = data.dataset("predict").indices
+    radar = data.case == "radar"
+    layout = StoreLayout(
+        grid=Grid(x=data.x, t=data.t, depth=data.depth),
+        metadata=store.metadata.subset(samples),
+        buoy_index=None if radar else data.sensor_index.astype(np.int64),
+        radar=replace(store.radar) if radar else None,
+        calibration_index=int(data.sensor_index[0]) if radar else None,
+        ground_truth=True,
+        source=source,
+        generator_config=store.layout.generator_config,
+    )
+    fields = {"eta": eta, "phis": phis}
+    if radar:
+        fields.update(radar_intensity=measurements, calibration_eta=calibration[:, 0])
+    else:
+        fields["buoy_eta"] = measurements
+    times_path = out.with_name(out.name + ".times.csv")
+    times_part = times_path.with_name(times_path.name + ".part")
+    # overwrite=True also discards a stale <out>.part; an existing <out> was checked before.
+    with WaveStoreWriter(out, layout, overwrite=True) as writer:
+        try:
+            writer.write(np.arange(len(samples)), **fields)
+            write_table({"sample": samples, "reconstruction_time_s": times}, times_part)
+            writer.finalize()
+        except BaseException:
+            writer.close()
+            writer.part_path.unlink(missing_ok=True)
+            times_part.unlink(missing_ok=True)
+            raise
+    os.replace(times_part, times_path)
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, no usage block
+        raise ReconstructionError(message)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="pinowave reconstruct", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--model", required=True, help="checkpoint file or MLflow model URI (runs:/<run_id>/model)")
+    parser.add_argument("--input", required=True, help="wave store (HDF5) with the measurements")
+    parser.add_argument("--out", required=True, help="output wave store (HDF5); <out>.times.csv is written too")
+    parser.add_argument("--batch_size", type=int, default=1, help="samples per forward pass (default 1)")
+    parser.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ... (default: cuda if available)")
+    parser.add_argument("--tracking_uri", default=None, help="MLflow tracking URI (default: $MLFLOW_TRACKING_URI, then sqlite:///mlflow.db)")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing output file")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``pinowave reconstruct``; ``argv`` excludes the subcommand."""
+    try:
+        args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
+        summary = reconstruct(
+            args.model,
+            args.input,
+            args.out,
+            batch_size=args.batch_size,
+            device=args.device,
+            tracking_uri=args.tracking_uri,
+            overwrite=args.overwrite,
+        )
+    except user_errors() as error:
+        print(f"pinowave: error: {one_line(error)}", file=sys.stderr)
+        return 2
+    except SystemExit as exit_:  # --help
+        return exit_.code if isinstance(exit_.code, int) else 0
+    print(
+        f"pinowave reconstruct: wrote {int(summary['samples'])} samples to {args.out} "
+        f"(reconstruction time per sample: mean {summary['mean_time_s']:.4f} s, max {summary['max_time_s']:.4f} s; "
+        f"per sample in {args.out}.times.csv)"
+    )
+    return 0
