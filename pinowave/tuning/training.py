@@ -82,7 +82,8 @@ def check_training_config(spec: StudySpec) -> TrainingSettings:
     """
     base = ["--config", str(spec.base_config), *spec.overrides]
     try:
-        cli = _ParseOnlyCLI(base, run=False)
+        # Not seeding this process (and saying so) is all that the last override changes.
+        cli = _ParseOnlyCLI([*base, "--seed_everything=false"], run=False)
     except ArgumentError as error:
         raise StudyFileError(
             f"{spec.path}: base_config {spec.base_config.name} with the fixed overrides is "
