@@ -7,6 +7,7 @@ their reason, reruns, budgets, and joining a study race-free.
 
 from __future__ import annotations
 
+import signal
 import subprocess
 import sys
 import textwrap
@@ -182,8 +183,10 @@ def test_ctrl_c_queues_the_trial_again_and_the_rerun_completes_the_grid(tmp_path
             raise KeyboardInterrupt
         return objective(trial, context)
 
+    handler = signal.getsignal(signal.SIGINT)
     with pytest.raises(KeyboardInterrupt):
         run_worker(study, storage, spec, interrupted_second_trial)
+    assert signal.getsignal(signal.SIGINT) is handler  # Ctrl-C works again afterwards
     cut = study.trials[1]
     assert (
         cut.state == TrialState.FAIL

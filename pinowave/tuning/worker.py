@@ -22,7 +22,8 @@ import sys
 import threading
 import time
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -138,6 +139,7 @@ def run_trial(
     context = TrialContext(spec=spec, params=params, parent_run_id=parent_run_id)
     result: TrialResult | None = None
     unexpected: str | None = None
+    handlers = _current_handlers()
     try:
         with Heartbeat(storage, trial._trial_id, spec.resilience.heartbeat_interval):
             result = objective(trial, context)
@@ -155,14 +157,13 @@ def run_trial(
         fail_and_requeue(study, storage, storage.get_trial(trial._trial_id), str(error), None)
         raise
     except (KeyboardInterrupt, SystemExit):
-        # Lightning turns Ctrl-C during fit into SystemExit(1); either way, the trial was cut
-        # off by the user, not by its configuration: queue it again and stop this worker,
-        # without letting a second Ctrl-C cut the re-queueing short.
-        if threading.current_thread() is threading.main_thread():
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
-        fail_and_requeue(
-            study, storage, storage.get_trial(trial._trial_id), "stopped by the user", None
-        )
+        # Lightning turns Ctrl-C during fit into SystemExit(1) (and leaves SIGINT ignored);
+        # either way the trial was cut off by the user, not by its configuration: queue it
+        # again, with a second Ctrl-C or SIGTERM unable to cut that short, then stop.
+        with _signals_ignored(handlers):
+            fail_and_requeue(
+                study, storage, storage.get_trial(trial._trial_id), "stopped by the user", None
+            )
         raise KeyboardInterrupt from None
     except Exception as error:  # noqa: BLE001 - recorded, then re-raised below
         reason = f"{type(error).__name__}: {_first_line(str(error))}"
@@ -200,6 +201,28 @@ def _tell(
         log.warning("trial %d had been declared dead meanwhile; result discarded", trial.number)
         return TrialState.FAIL
     return state
+
+
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def _current_handlers() -> dict[int, Any]:
+    return {signum: signal.getsignal(signum) for signum in _STOP_SIGNALS}
+
+
+@contextmanager
+def _signals_ignored(restore: dict[int, Any]) -> Iterator[None]:
+    """Ignore Ctrl-C and SIGTERM inside, then put back ``restore`` (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    for signum in _STOP_SIGNALS:
+        signal.signal(signum, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        for signum, handler in restore.items():
+            signal.signal(signum, handler if handler is not None else signal.SIG_DFL)
 
 
 def _first_line(text: str) -> str:
