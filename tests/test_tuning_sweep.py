@@ -7,6 +7,7 @@ The trainings use the tiny 32 x 32 stores and configs of the training tests
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -28,10 +29,19 @@ from pinowave.tuning.study import PARENT_RUN_ATTR, final_trials
 MODES_TOO_LARGE = 64  # 2 * 64 > 32 + 4 (padding): the PINO refuses it
 
 
+@pytest.fixture(scope="session")
+def empty_mlflow_db(tmp_path_factory) -> Path:
+    """An initialised MLflow SQLite store, copied by each test (creating one takes seconds)."""
+    path = tmp_path_factory.mktemp("mlflow") / "mlflow.db"
+    MlflowClient(f"sqlite:///{path}").search_experiments()
+    return path
+
+
 @pytest.fixture
-def project(tmp_path, monkeypatch):
+def project(tmp_path, monkeypatch, empty_mlflow_db):
     """A folder with a tiny store, a training config tracked in SQLite, and a study file."""
     monkeypatch.chdir(tmp_path)
+    shutil.copyfile(empty_mlflow_db, tmp_path / "mlflow.db")
     data = write_store(tmp_path / "tiny.h5")
     tracking = f"sqlite:///{tmp_path}/mlflow.db"
     config = tiny_config(data, tmp_path, tracking_uri=tracking, trainer={"max_epochs": 1})
@@ -119,22 +129,64 @@ def test_grid_end_to_end_with_mlflow_runs_and_report(project, capsys):
     ]
 
 
+def test_pruned_trial_stops_inside_lightning_and_is_recorded(project):
+    # ThresholdPruner(upper=0) prunes at the first report: any validation loss is above 0.
+    study_file = write_study(
+        project,
+        {"model.layers": [1]},
+        overrides=["--trainer.max_epochs=3"],
+        pruning={"enabled": True, "pruner": "threshold", "upper": 0.0},
+    )
+    assert main(["sweep", "--config", str(study_file), "--storage", "studies.log"]) == 0
+    (trial,) = load(project).trials
+    assert trial.state == TrialState.PRUNED
+    assert list(trial.intermediate_values) == [0]  # reported after epoch 0, then stopped
+    assert trial.value == trial.intermediate_values[0]
+    _, runs = runs_of(project)
+    (child,) = [r for r in runs if r.data.tags.get("optuna.trial_number") == "0"]
+    assert child.info.status == "KILLED" and child.data.tags["optuna.trial_state"] == "PRUNED"
+    assert (
+        len(
+            MlflowClient(f"sqlite:///{project}/mlflow.db").get_metric_history(
+                child.info.run_id, "val/loss"
+            )
+        )
+        == 1
+    )
+
+
 @pytest.mark.parametrize(
     ("search_space", "storage", "expected"),
     [
-        ({"model.layerz": [1, 2]}, None, "search_space names 'model.layerz', which is not a key of the training config"),
-        ({"model.layers": ["deep"]}, None, "search_space.model.layers: the training config rejects 'deep'"),
-        ({"model.dropout": {"type": "float", "low": 0.0, "high": 0.5}}, None, "the grid sampler needs finite values"),
-        ({"model.layers": [1]}, "postgresql://u:pw@127.0.0.1:9/optuna", "storage postgresql://u:***@127.0.0.1:9/optuna: cannot connect"),
+        (
+            {"model.layerz": [1, 2]},
+            None,
+            "search_space names 'model.layerz', which is not a key of the training config",
+        ),
+        (
+            {"model.layers": ["deep"]},
+            None,
+            "search_space.model.layers: the training config rejects 'deep'",
+        ),
+        (
+            {"model.dropout": {"type": "float", "low": 0.0, "high": 0.5}},
+            None,
+            "the grid sampler needs finite values",
+        ),
+        (
+            {"model.layers": [1]},
+            "postgresql://u:pw@127.0.0.1:9/optuna",
+            "storage postgresql://u:***@127.0.0.1:9/optuna: cannot connect",
+        ),
     ],
-)  # fmt: skip
+)
 def test_bad_study_fails_before_any_trial(project, capsys, search_space, storage, expected):
     study_file = write_study(project, search_space, storage=storage or "studies.log")
     assert main(["sweep", "--config", str(study_file)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("pinowave sweep: error: ") and expected in err[0]
     assert not (project / "studies.log").exists()  # nothing was created, no trial started
-    assert not (project / "mlflow.db").exists()
+    assert MlflowClient(f"sqlite:///{project}/mlflow.db").get_experiment_by_name("tests") is None
 
 
 def test_unknown_study_in_report(project, capsys):

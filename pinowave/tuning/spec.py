@@ -57,6 +57,7 @@ PRUNERS: dict[str, type[optuna.pruners.BasePruner]] = {
     "percentile": optuna.pruners.PercentilePruner,
     "successive_halving": optuna.pruners.SuccessiveHalvingPruner,
     "hyperband": optuna.pruners.HyperbandPruner,
+    "threshold": optuna.pruners.ThresholdPruner,
 }
 
 _TOP_LEVEL_KEYS = {
