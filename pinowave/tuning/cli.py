@@ -23,6 +23,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -155,7 +156,10 @@ def sweep_main(argv: Sequence[str] | None = None) -> int:
             print_report(build_report(session.study))
             return 0
         if session.runs is not None and session.parent_run_id:
-            session.runs.mark_running(session.parent_run_id)
+            try:
+                session.runs.mark_running(session.parent_run_id)
+            except MlflowException as error:
+                log.warning("MLflow: cannot reopen the parent run: %s", error.message)
         try:
             if args.workers == 1:
                 status = _work(session)
@@ -382,12 +386,17 @@ class _interrupt_on_sigterm:
     """
 
     def __enter__(self) -> None:
-        self._previous_int = signal.getsignal(signal.SIGINT)
-        self._previous_term = signal.signal(signal.SIGTERM, self._raise)
+        # Signal handlers belong to the main thread; elsewhere (a sweep started from a thread)
+        # SIGTERM keeps its default.
+        self._active = threading.current_thread() is threading.main_thread()
+        if self._active:
+            self._previous_int = signal.getsignal(signal.SIGINT)
+            self._previous_term = signal.signal(signal.SIGTERM, self._raise)
 
     def __exit__(self, *exc_info: object) -> None:
-        signal.signal(signal.SIGTERM, self._previous_term)
-        signal.signal(signal.SIGINT, self._previous_int)
+        if self._active:
+            signal.signal(signal.SIGTERM, self._previous_term)
+            signal.signal(signal.SIGINT, self._previous_int)
 
     @staticmethod
     def _raise(signum: int, frame: FrameType | None) -> None:
