@@ -668,10 +668,14 @@ def _parameter_to_dict(parameter: ParameterSpec) -> dict[str, Any]:
 
 
 def _closest(key: str, known: Collection[str]) -> str | None:
+    """A known key with the same parent and a similar last name (``model.layer`` ->
+    ``model.layers``); whole-key similarity would suggest ``model.lr`` for ``model.nx``."""
     import difflib
 
-    matches = difflib.get_close_matches(key, list(known), n=1, cutoff=0.75)
-    return matches[0] if matches else None
+    parent, _, leaf = key.rpartition(".")
+    siblings = {k.rpartition(".")[2]: k for k in known if k.rpartition(".")[0] == parent}
+    matches = difflib.get_close_matches(leaf, list(siblings), n=1, cutoff=0.75)
+    return siblings[matches[0]] if matches else None
 
 
 def flatten_keys(config: Mapping[str, Any], prefix: str = "") -> set[str]:
