@@ -7,10 +7,12 @@ The stores hold linear long-crested seas on a 32 x 32 grid, written with the dat
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 import yaml
 
 from pinowave.data.store import Grid, RadarSettings, SampleMetadata, StoreLayout, WaveStoreWriter
@@ -123,3 +125,29 @@ def tiny_config(data_path: Path, root: Path, *, case: str = "buoy", tracking_uri
 def write_config(path: Path, config: dict[str, Any]) -> Path:
     path.write_text(yaml.safe_dump(config, sort_keys=False))
     return path
+
+
+@dataclass
+class TrainedRun:
+    """A tiny fit + test logged to its own SQLite MLflow store."""
+
+    store: Path
+    root: Path
+    tracking_uri: str
+    result: Any  # pinowave.training.runner.FitResult
+
+
+@pytest.fixture(scope="session")
+def trained_run(tmp_path_factory) -> TrainedRun:
+    """Fit 2 epochs, test, log everything (model registered as ``tiny-pino``); shared by modules."""
+    from pinowave.training.runner import fit_from_config
+
+    root = tmp_path_factory.mktemp("trained")
+    store = write_store(root / "tiny.h5")
+    uri = f"sqlite:///{root / 'mlflow.db'}"
+    config = tiny_config(
+        store, root, tracking_uri=uri, trainer={"max_epochs": 2},
+        mlflow={"registered_model_name": "tiny-pino", "panel_samples": [9, 11]},
+    )
+    result = fit_from_config(config, run_test=True, mlflow_run_name="tiny", mlflow_tags={"purpose": "tests"})
+    return TrainedRun(store=store, root=root, tracking_uri=uri, result=result)

@@ -30,6 +30,7 @@ from datetime import datetime
 from pathlib import Path
 from typing import Any
 
+import jsonargparse
 import torch
 import yaml
 from lightning.pytorch import Callback, LightningDataModule, LightningModule
@@ -55,6 +56,8 @@ LINKED_MODEL_ARGUMENTS = ("n_sensors", "nx", "nt", "dx", "dt", "depth")
 """Model arguments computed from the instantiated data module (``case`` is linked at parse time)."""
 
 TRACKED_SUBCOMMANDS = ("fit", "validate", "test")
+
+_JSONARGPARSE_VERSION = tuple(int(part) for part in jsonargparse.__version__.split(".")[:2])
 
 
 @dataclass
@@ -243,9 +246,15 @@ class PinowaveCLI(LightningCLI):
 
     def resolved_config(self) -> dict[str, Any]:
         """The whole config of this command as a plain nested dict (what ``--print_config`` shows)."""
-        dumped = yaml.safe_load(self.parser.dump(self.config, skip_link_targets=False, skip_none=False))
+        # Keep None entries (jsonargparse >= 4.49 calls the option skip_unset, older skip_none).
+        keep_none = "skip_unset" if _JSONARGPARSE_VERSION >= (4, 49) else "skip_none"
+        dumped = yaml.safe_load(self.parser.dump(self.config, skip_link_targets=False, **{keep_none: False}))
         if self.subcommand is not None:
             dumped = dumped[self.subcommand]
+        model = getattr(self, "model", None)
+        if model is not None:
+            # Sizes linked at instantiation are not part of the parsed config; add their values.
+            dumped.setdefault("model", {}).update({name: model.hparams[name] for name in LINKED_MODEL_ARGUMENTS})
         return dumped
 
     @property

@@ -1,0 +1,178 @@
+"""``pinowave fit|test ...`` (LightningCLI) and ``fit_from_config``: runs, resume, errors."""
+
+from __future__ import annotations
+
+import logging
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+from lightning.pytorch import Callback
+
+from _training_fixtures import SPLITS, tiny_config, write_config, write_store
+from pinowave.cli import main as pinowave_main
+from pinowave.training.errors import TrainingConfigError
+from pinowave.training.runner import FitResult, fit_from_config
+
+N_TRAIN_BATCHES = 2  # 6 training samples in batches of 3
+
+
+@pytest.fixture(scope="module")
+def store(tmp_path_factory):
+    return write_store(tmp_path_factory.mktemp("data") / "tiny.h5")
+
+
+def run_cli(args: list[str], capsys) -> tuple[int, str, str]:
+    code = pinowave_main(args)
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def test_fast_dev_run_fits_one_batch(store, tmp_path, capsys):
+    config = write_config(tmp_path / "c.yaml", tiny_config(store, tmp_path))
+    code, _, err = run_cli(["fit", "--config", str(config), "--trainer.fast_dev_run", "true"], capsys)
+    assert code == 0, err
+
+
+def test_print_config_shows_linked_sizes_and_the_defaults(store, tmp_path, capsys):
+    config = write_config(tmp_path / "c.yaml", tiny_config(store, tmp_path))
+    code, out, _ = run_cli(["fit", "--config", str(config), "--print_config"], capsys)
+    assert code == 0
+    printed = yaml.safe_load(out)
+    assert printed["model"]["layers"] == 1 and printed["data"]["case"] == "buoy"
+    assert printed["early_stopping"]["patience"] == 50 and printed["early_stopping"]["monitor"] == "val/loss"
+    assert printed["checkpoint"]["monitor"] == "val/loss" and printed["checkpoint"]["save_last"] is True
+    assert printed["mlflow"]["experiment_name"] == "tests"
+
+
+def test_fit_from_config_matches_the_cli_and_reports_the_best_epoch(store, tmp_path):
+    calls = []
+
+    class Spy(Callback):
+        def on_validation_end(self, trainer, pl_module):
+            if not trainer.sanity_checking:
+                calls.append(float(trainer.callback_metrics["val/loss"]))
+
+    config = tiny_config(store, tmp_path, trainer={"max_epochs": 3})
+    result = fit_from_config(config, ["--model.width=3"], extra_callbacks=[Spy()])
+    assert isinstance(result, FitResult)
+    assert result.epochs_run == 3 and len(calls) == 3
+    assert result.best_val_loss == pytest.approx(min(calls))
+    assert result.best_epoch == calls.index(min(calls))
+    assert result.metrics["best/val/loss"] == pytest.approx(min(calls))
+    assert result.metrics["val/loss"] == pytest.approx(calls[-1])
+    for key in ("train/loss", "val/ssp_eta", "val/ssp_eta_var", "train/ssp_eta", "best/val/ssp_eta"):
+        assert key in result.metrics
+    checkpoint = torch.load(result.best_checkpoint, weights_only=True)
+    assert checkpoint["epoch"] == result.best_epoch
+    assert checkpoint["hyper_parameters"]["width"] == 3
+    assert result.n_weights > 0 and result.mlflow_run_id is None
+
+
+def test_fit_from_config_turns_config_errors_into_project_errors(store, tmp_path):
+    config = tiny_config(store, tmp_path)
+    with pytest.raises(TrainingConfigError, match="model.nope"):
+        fit_from_config(config, ["--model.nope=1"])
+    with pytest.raises(TrainingConfigError, match="does not exist"):
+        fit_from_config(tmp_path / "absent.yaml")
+
+
+def test_resume_continues_at_the_next_epoch(store, tmp_path, capsys):
+    config = write_config(tmp_path / "c.yaml", tiny_config(store, tmp_path, trainer={"max_epochs": 2}))
+    first = fit_from_config(config)
+    last = Path(first.best_checkpoint).parent / "last.ckpt"
+    assert torch.load(last, weights_only=True)["epoch"] == 1
+    code, _, err = run_cli(["fit", "--config", str(config), "--trainer.max_epochs", "3", "--ckpt_path", str(last)], capsys)
+    assert code == 0, err
+    resumed = torch.load(last, weights_only=True)
+    # One more epoch (index 2), on top of the two before: 3 epochs of optimiser steps in all.
+    assert resumed["epoch"] == 2
+    assert resumed["global_step"] == 3 * N_TRAIN_BATCHES
+    history = next(v for k, v in resumed["callbacks"].items() if k.startswith("FitHistory"))
+    assert [row["epoch"] for row in history["rows"]] == [0.0, 1.0, 2.0]
+
+
+def test_training_and_testing_without_ground_truth(tmp_path, caplog):
+    real = write_store(tmp_path / "real.h5", ground_truth=False)
+    config = tiny_config(real, tmp_path, trainer={"max_epochs": 1})
+    with caplog.at_level(logging.INFO):
+        result = fit_from_config(config, run_test=True)
+    assert result.epochs_run == 1
+    assert "val/loss" in result.metrics and "val/ssp_eta" not in result.metrics
+    assert "test/loss" in result.test_metrics and "test/ssp_eta" not in result.test_metrics
+    # One clear line for the whole command (fit and test share the data module).
+    assert sum("has no ground truth (eta, phis): SSP metrics are skipped" in r.getMessage() for r in caplog.records) == 1
+
+
+@pytest.mark.parametrize(
+    ("problem", "expected"),
+    [
+        ("unknown key", "model.nope"),
+        ("missing file", "absent.h5: no such file"),
+        ("wrong case", "field 'radar_intensity' is missing, needed for case 'radar'"),
+        ("nan", "contains NaN or inf"),
+        ("bad value", "data.batch_size"),
+    ],
+)
+def test_bad_input_fails_with_one_line_and_exit_code_2(store, tmp_path, capsys, problem, expected):
+    data = store
+    overrides: list[str] = []
+    config = tiny_config(data, tmp_path)
+    if problem == "unknown key":
+        config["model"]["nope"] = 1
+    elif problem == "missing file":
+        config["data"]["path"] = str(tmp_path / "absent.h5")
+    elif problem == "wrong case":
+        config["data"]["path"] = str(write_store(tmp_path / "buoys_only.h5", radar=False))
+        config["data"]["case"] = "radar"
+    elif problem == "nan":
+        config["data"]["path"] = str(write_store(tmp_path / "nan.h5", nan_in_measurements=True))
+    elif problem == "bad value":
+        overrides = ["--data.batch_size", "zero"]
+    path = write_config(tmp_path / "c.yaml", config)
+    code, _, err = run_cli(["fit", "--config", str(path), *overrides], capsys)
+    assert code == 2
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith("pinowave: error: "), err
+    assert expected in lines[0]
+    assert "Traceback" not in err
+    assert not (tmp_path / "checkpoints").exists()
+
+
+def test_the_executable_prints_one_line_for_a_bad_config(store, tmp_path):
+    config = tiny_config(store, tmp_path)
+    config["trainer"]["max_epochz"] = 3
+    path = write_config(tmp_path / "c.yaml", config)
+    done = subprocess.run(
+        [sys.executable, "-m", "pinowave.cli", "fit", "--config", str(path)], capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 2
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    assert lines[-1].startswith("pinowave: error: ") and "max_epochz" in lines[-1]
+    assert "Traceback" not in done.stderr
+
+
+@pytest.mark.slow
+def test_two_process_ddp_spawn_run_logs_one_mlflow_run(store, tmp_path):
+    from mlflow import MlflowClient
+
+    uri = f"sqlite:///{tmp_path / 'ddp.db'}"
+    config = tiny_config(store, tmp_path, tracking_uri=uri, trainer={"max_epochs": 2})
+    config["trainer"].update({"strategy": "ddp_spawn", "devices": 2, "accelerator": "cpu"})
+    result = fit_from_config(config, run_test=True)
+    client = MlflowClient(uri)
+    runs = client.search_runs([client.get_experiment_by_name("tests").experiment_id])
+    assert len(runs) == 1 and runs[0].info.run_id == result.mlflow_run_id
+    run = runs[0]
+    assert run.info.status == "FINISHED"
+    assert [m.step for m in client.get_metric_history(run.info.run_id, "val/loss")] == [0, 1]
+    assert "test/ssp_eta" in run.data.metrics
+    assert result.epochs_run == 2 and result.best_epoch in (0, 1)
+    test_samples = sum(1 for s in SPLITS if s == 2)
+    artifacts = {a.path for a in client.list_artifacts(run.info.run_id, "test")}
+    assert "test/per_sample.csv" in artifacts
+    table = Path(client.download_artifacts(run.info.run_id, "test/per_sample.csv", str(tmp_path))).read_text()
+    assert len(table.splitlines()) == 1 + test_samples

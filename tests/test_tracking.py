@@ -1,0 +1,126 @@
+"""MLflow tracking: URI precedence, params, per-epoch metrics, test artifacts, the logged model."""
+
+from __future__ import annotations
+
+import csv
+import io
+
+import mlflow.pytorch
+import numpy as np
+import pytest
+import torch
+import yaml
+from mlflow import MlflowClient
+
+from _training_fixtures import SPLITS, tiny_config, trained_run, write_store  # noqa: F401 (fixture)
+from pinowave.data.datamodule import WaveDataModule
+from pinowave.tracking.figures import ssp_heatmap
+from pinowave.tracking.logger import flatten_config
+from pinowave.tracking.models import ModelLoadError, load_logged_model
+from pinowave.tracking.settings import DEFAULT_TRACKING_URI, resolve_tracking_uri, ui_command
+from pinowave.training.module import load_checkpoint
+from pinowave.training.runner import fit_from_config
+
+TEST_SAMPLES = [i for i, s in enumerate(SPLITS) if s == 2]
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def run(trained_run):  # noqa: F811
+    client = MlflowClient(trained_run.tracking_uri)
+    return client, client.get_run(trained_run.result.mlflow_run_id)
+
+
+def test_tracking_uri_precedence(monkeypatch):
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    assert resolve_tracking_uri(None) == DEFAULT_TRACKING_URI == "sqlite:///mlflow.db"
+    monkeypatch.setenv("MLFLOW_TRACKING_URI", "http://tracking:5000")
+    assert resolve_tracking_uri(None) == "http://tracking:5000"
+    assert resolve_tracking_uri("sqlite:///other.db") == "sqlite:///other.db"
+    assert ui_command("sqlite:///mlflow.db") == "mlflow ui --backend-store-uri sqlite:///mlflow.db"
+
+
+def test_flatten_config_keeps_every_key():
+    flat = flatten_config({"model": {"layers": 3, "tags": {}}, "trainer": {"callbacks": [{"class_path": "X"}]}, "seed": None})
+    assert flat == {"model.layers": "3", "model.tags": "{}", "trainer.callbacks.0.class_path": "X", "seed": "None"}
+
+
+def test_run_holds_the_resolved_config_and_per_epoch_metrics(run, trained_run):  # noqa: F811
+    client, info = run
+    assert info.info.status == "FINISHED" and info.info.run_name == "tiny"
+    assert info.data.tags["purpose"] == "tests"
+    params = info.data.params
+    assert params["model.layers"] == "1" and params["data.case"] == "buoy" and params["trainer.max_epochs"] == "2"
+    assert params["model.nx"] == "32"  # linked from the data module, logged with the rest
+    assert params["early_stopping.patience"] == "50"
+    for name in ("train/loss", "val/loss", "val/ssp_eta", "train/epoch_time_s", "train/sensor", "val/dynamic"):
+        assert [m.step for m in client.get_metric_history(info.info.run_id, name)] == [0, 1], name
+    metrics = info.data.metrics
+    for name in ("test/ssp_eta", "test/ssp_phis", "test/ssp_eta_var", "test/inference_time_s", "test/loss"):
+        assert np.isfinite(metrics[name]), name
+    assert 0.0 <= metrics["test/ssp_eta"] <= 1.0
+    assert info.data.tags["pinowave.checkpoint_dir"].endswith(info.info.run_id)
+    assert trained_run.result.test_metrics["test/ssp_eta"] == pytest.approx(metrics["test/ssp_eta"])
+
+
+def test_test_artifacts_table_heat_maps_and_panels(run, tmp_path):
+    client, info = run
+    run_id = info.info.run_id
+    names = {a.path for a in client.list_artifacts(run_id, "test")}
+    assert {"test/per_sample.csv", "test/ssp_eta_heatmap.png", "test/ssp_phis_heatmap.png"} <= names
+    panels = {a.path for a in client.list_artifacts(run_id, "test/panels")}
+    assert panels == {"test/panels/sample_00009.png", "test/panels/sample_00011.png"}
+    for name in ("test/ssp_eta_heatmap.png", "test/panels/sample_00009.png"):
+        assert open(client.download_artifacts(run_id, name, str(tmp_path)), "rb").read(8) == PNG_SIGNATURE
+    text = open(client.download_artifacts(run_id, "test/per_sample.csv", str(tmp_path))).read()
+    rows = list(csv.DictReader(io.StringIO(text)))
+    assert [int(r["sample"]) for r in rows] == TEST_SAMPLES
+    assert set(rows[0]) >= {"peak_wavelength", "steepness", "ssp_eta", "ssp_phis", "inference_time_s"}
+    mean = np.mean([float(r["ssp_eta"]) for r in rows])
+    assert mean == pytest.approx(info.data.metrics["test/ssp_eta"], rel=1e-5)
+    config = yaml.safe_load(open(client.download_artifacts(run_id, "config.yaml", str(tmp_path))))
+    assert config["model"]["layers"] == 1 and config["data"]["path"].endswith("tiny.h5")
+
+
+def test_logged_model_loads_with_mlflow_and_matches_the_best_checkpoint(run, trained_run):  # noqa: F811
+    client, info = run
+    run_id = info.info.run_id
+    assert trained_run.result.model_uri == f"runs:/{run_id}/model"
+    mlflow.set_tracking_uri(trained_run.tracking_uri)
+    logged = mlflow.pytorch.load_model(f"runs:/{run_id}/model", weights_only=False)
+    registered = mlflow.pytorch.load_model("models:/tiny-pino/1", weights_only=False)
+    checkpointed, layout = load_checkpoint(trained_run.result.best_checkpoint)
+    data = WaveDataModule(str(trained_run.store), batch_size=3)
+    measurements = next(iter(data.test_dataloader()))["input"]
+    with torch.no_grad():
+        expected = checkpointed(measurements)
+        torch.testing.assert_close(logged(measurements), expected)
+        torch.testing.assert_close(registered(measurements), expected)
+    module, metadata = load_logged_model(f"runs:/{run_id}/model", trained_run.tracking_uri)
+    assert metadata["data"] == layout == data.layout()
+    assert metadata["model"]["layers"] == 1
+    eta, phis = module.fields(measurements)
+    torch.testing.assert_close(phis, checkpointed.reconstructor.surface_potential(expected))
+
+
+def test_loading_an_unknown_model_uri_is_one_line(trained_run):  # noqa: F811
+    with pytest.raises(ModelLoadError, match="runs:/0123456789abcdef/model") as info:
+        load_logged_model("runs:/0123456789abcdef/model", trained_run.tracking_uri)
+    assert "\n" not in str(info.value)
+
+
+def test_heatmap_is_skipped_without_sea_state_metadata(tmp_path):
+    nan = np.full(4, np.nan)
+    assert ssp_heatmap(nan, nan, np.ones(4), tmp_path / "h.png") is None
+    assert not (tmp_path / "h.png").exists()
+    path = ssp_heatmap(np.array([100.0, 100.0, 110.0]), np.array([0.02, 0.02, 0.03]), np.array([0.1, 0.3, 0.2]), tmp_path / "h.png")
+    assert path.read_bytes()[:8] == PNG_SIGNATURE
+
+
+def test_disabled_tracking_writes_no_store(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.delenv("MLFLOW_TRACKING_URI", raising=False)
+    store = write_store(tmp_path / "tiny.h5")
+    result = fit_from_config(tiny_config(store, tmp_path, trainer={"max_epochs": 1}))
+    assert result.mlflow_run_id is None and result.model_uri is None
+    assert not (tmp_path / "mlflow.db").exists() and not (tmp_path / "mlruns").exists()
