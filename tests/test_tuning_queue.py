@@ -252,6 +252,16 @@ def test_unexpected_errors_fail_the_trial_and_stop_the_worker(tmp_path, journal_
     assert finished_params(study) + finished_params(study, TrialState.FAIL) == grid_points()
 
 
+def test_a_partial_grid_stops_at_its_budget_and_extends_later(tmp_path, journal_url):
+    spec, storage, study = open_test_study(study_file(tmp_path), journal_url, n_trials=2)
+    assert run_worker(study, storage, spec, objective).trials == [0, 1]
+    assert (
+        study_progress(study, storage, spec).describe() == "2 of 2 trials done, 0 running, 4 queued"
+    )
+    spec, storage, study = open_test_study(study_file(tmp_path), journal_url)  # whole grid
+    assert run_worker(study, storage, spec, objective).trials == [2, 3, 4, 5]
+
+
 def test_open_search_spends_its_budget_queued_points_first(tmp_path, journal_url):
     path = study_file(
         tmp_path,

@@ -230,12 +230,6 @@ def study_progress(
     )
 
 
-def has_pending_work(study: optuna.Study, storage: optuna.storages.BaseStorage) -> bool:
-    """Whether some trial of the study is running or queued."""
-    states = (TrialState.RUNNING, TrialState.WAITING)
-    return bool(storage.get_all_trials(study_id(study, storage), deepcopy=False, states=states))
-
-
 def retry_failed_trials(study: optuna.Study, storage: optuna.storages.BaseStorage) -> list[int]:
     """Queue a rerun of every failed trial (after a fix, or on a machine with more memory).
 

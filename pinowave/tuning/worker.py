@@ -8,7 +8,7 @@ one study. Each worker, until the budget or ``--timeout`` is spent:
 2. claims the next trial (:func:`pinowave.tuning.study.claim_next_trial`);
 3. runs it under a heartbeat and records its outcome (value, results, or failure and reason);
 4. if nothing can be claimed while others still run trials, waits and looks again, so that it
-   can rerun a trial whose worker dies; it stops when no trial runs and none is queued.
+   can rerun a trial whose worker dies; it stops when no trial runs and none can be claimed.
 
 ``python -m pinowave.tuning.worker`` is the entry point of the processes that ``--workers``
 starts; it takes the same options as ``pinowave sweep`` (see :mod:`pinowave.tuning.cli`).
@@ -48,7 +48,7 @@ from pinowave.tuning.objective import (
     TrialResult,
 )
 from pinowave.tuning.spec import StudySpec
-from pinowave.tuning.study import claim_next_trial, has_pending_work
+from pinowave.tuning.study import claim_next_trial, study_progress
 
 log = logging.getLogger("pinowave.tuning")
 
@@ -107,8 +107,8 @@ def run_worker(
             log.warning("trials %s had lost their worker; queued again", reaped)
         trial = claim_next_trial(study, storage, spec)
         if trial is None:
-            if not has_pending_work(study, storage):
-                break
+            if study_progress(study, storage, spec).running == 0:
+                break  # done, or the budget is spent (queued grid points may remain)
             # Others still train; stay to rerun their trial should their worker die.
             time.sleep(spec.resilience.heartbeat_interval)
             continue
