@@ -30,6 +30,7 @@ from mlflow.tracking import MlflowClient
 from optuna.trial import FrozenTrial, TrialState
 
 from pinowave.tracking.logger import flatten_config
+from pinowave.tracking.models import MODEL_ARTIFACT_PATH
 from pinowave.tuning.errors import TuningError
 from pinowave.tuning.liveness import FAILURE_KIND_ATTR, FAILURE_REASON_ATTR
 from pinowave.tuning.spec import StudySpec
@@ -42,8 +43,8 @@ TRIAL_TAG = "optuna.trial_number"
 STATE_TAG = "optuna.trial_state"
 ROLE_TAG = "pinowave.role"  # "study" on the parent run
 MLFLOW_RUN_ATTR = "mlflow_run_id"  # trial user attr: the child run
-MODEL_ARTIFACT = "model"  # where fit_from_config logs the model of a run
 BEST_MODEL_ARTIFACT = "best_model"
+_BATCH = 100
 _RUN_STATUS = {
     TrialState.COMPLETE: RunStatus.to_string(RunStatus.FINISHED),
     TrialState.PRUNED: RunStatus.to_string(RunStatus.KILLED),
@@ -102,8 +103,9 @@ class StudyRuns:
                 "optuna.direction": spec.objective.direction,
             },
         )
-        params = flatten_config({"study": spec.to_dict()})
-        self._log_batch(run.info.run_id, params=[Param(k, v[:6000]) for k, v in params.items()])
+        params = [Param(k, v[:6000]) for k, v in flatten_config({"study": spec.to_dict()}).items()]
+        for start in range(0, len(params), _BATCH):  # MLflow takes 100 params per call
+            self._log_batch(run.info.run_id, params=params[start : start + _BATCH])
         return run.info.run_id
 
     def mark_running(self, parent_run_id: str) -> None:
@@ -178,7 +180,7 @@ class StudyRuns:
         child = best.user_attrs.get(MLFLOW_RUN_ATTR)
         if child:
             tags["best.run_id"] = child
-            tags["best.model_uri"] = f"runs:/{child}/{MODEL_ARTIFACT}"
+            tags["best.model_uri"] = f"runs:/{child}/{MODEL_ARTIFACT_PATH}"
         self._log_batch(parent_run_id, tags=[RunTag(k, v) for k, v in tags.items()])
 
     def _log_best_params(self, parent_run_id: str, best: FrozenTrial) -> None:
@@ -209,7 +211,7 @@ class StudyRuns:
             return
         with tempfile.TemporaryDirectory() as folder:
             try:
-                local = self.client.download_artifacts(child, MODEL_ARTIFACT, folder)
+                local = self.client.download_artifacts(child, MODEL_ARTIFACT_PATH, folder)
             except (MlflowException, OSError):
                 log.warning("best trial %d has no logged model to copy", best.number)
                 return

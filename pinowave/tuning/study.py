@@ -151,7 +151,8 @@ def study_id(study: optuna.Study, storage: optuna.storages.BaseStorage) -> int:
 
 
 def superseded_numbers(trials: list[FrozenTrial]) -> set[int]:
-    """Numbers of the interrupted trials that were queued again (their rerun replaces them)."""
+    """Numbers of the trials that a rerun replaces (interrupted ones, and failed ones queued
+    again by ``--retry-failed``)."""
     numbers = {t.user_attrs[RETRY_OF_ATTR] for t in trials if RETRY_OF_ATTR in t.user_attrs}
     for trial in trials:
         if trial.user_attrs.get(FAILURE_KIND_ATTR) == "interrupted" and not (
