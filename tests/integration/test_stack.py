@@ -205,14 +205,66 @@ def test_fit_then_test_tracked_on_the_server(stack, workspace):
     assert any(f.startswith("test/panels/") and f.endswith(".png") for f in files), sorted(files)
 
 
-def test_tracking_server_outage_keeps_the_trial(stack, workspace):
-    """The MLflow server stops in the middle of a trial: Optuna keeps the trial's result and
-    the sweep reports the outage in one clear line instead of crashing; the server restarts."""
+def start_sweep_and_wait_for_first_epoch(stack, workspace, name: str, env: dict[str, str]):
+    """Start a one-trial sweep of 60 epochs; return (process, run id) once epoch 0 is logged."""
     store = workspace / "store.h5"
     base = write_training_config(
-        workspace, store, "outage", trainer={"max_epochs": 60}, early_stopping={"patience": 100}
+        workspace, store, name, trainer={"max_epochs": 60}, early_stopping={"patience": 100}
     )
-    study_file = write_study(workspace, "integration-outage", base, {"model.width": [4]})
+    study_file = write_study(workspace, f"integration-{name}", base, {"model.width": [4]})
+    client = MlflowClient(stack.tracking_uri)
+    sweep = subprocess.Popen(
+        [sys.executable, "-m", "pinowave.cli", "sweep", "--config", str(study_file),
+         "--storage", stack.optuna_url],
+        cwd=workspace, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    deadline = time.monotonic() + 300
+    try:
+        while True:
+            if sweep.poll() is not None:
+                pytest.fail(f"the sweep ended before the outage:\n{sweep.communicate()[1][-4000:]}")
+            assert time.monotonic() < deadline, "the trial never logged an epoch to MLflow"
+            experiment = client.get_experiment_by_name(name)
+            if experiment is not None:
+                for run in client.search_runs([experiment.experiment_id]):
+                    if PARENT_TAG in run.data.tags and "val/loss" in run.data.metrics:
+                        return sweep, run.info.run_id
+            time.sleep(0.2)
+    except BaseException:
+        sweep.kill()
+        sweep.communicate()
+        raise
+
+
+def test_tracking_server_blip_is_retried(stack, workspace):
+    """The MLflow server restarts in the middle of a trial: the client's retries carry the run
+    over the gap, and the run ends with every epoch logged."""
+    env = environment(stack, MLFLOW_HTTP_REQUEST_MAX_RETRIES="6", MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR="2")
+    sweep, run_id = start_sweep_and_wait_for_first_epoch(stack, workspace, "blip", env)
+    try:
+        stack.mlflow.stop()
+        time.sleep(1.0)
+        stack.mlflow.start()
+        stdout, stderr = sweep.communicate(timeout=600)
+    finally:
+        if sweep.poll() is None:
+            sweep.kill()
+            sweep.communicate()
+        stack.mlflow.start()
+    assert sweep.returncode == 0, stderr[-4000:]
+    (trial,) = optuna.load_study(study_name="integration-blip", storage=stack.optuna_url).trials
+    assert trial.state == optuna.trial.TrialState.COMPLETE, trial.user_attrs.get("failure_reason")
+    client = MlflowClient(stack.tracking_uri)
+    run = client.get_run(run_id)
+    assert run.info.status == "FINISHED"
+    assert sorted(metric_steps(client, run_id, "val/loss")) == list(range(60))
+    assert "model/MLmodel" in artifact_paths(client, run_id)
+
+
+def test_tracking_server_outage_keeps_the_trial(stack, workspace):
+    """The MLflow server stops in the middle of a trial and stays away: Optuna keeps the
+    trial's result, the sweep reports the outage in one clear line instead of crashing, and
+    the restarted server still serves the run."""
     # fail fast instead of MLflow's default of 7 retries with exponential backoff (minutes)
     env = environment(
         stack,
@@ -221,24 +273,8 @@ def test_tracking_server_outage_keeps_the_trial(stack, workspace):
         MLFLOW_HTTP_REQUEST_TIMEOUT="5",
     )
     client = MlflowClient(stack.tracking_uri)
-    sweep = subprocess.Popen(
-        [sys.executable, "-m", "pinowave.cli", "sweep", "--config", str(study_file),
-         "--storage", stack.optuna_url],
-        cwd=workspace, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
+    sweep, run_id = start_sweep_and_wait_for_first_epoch(stack, workspace, "outage", env)
     try:
-        # wait until the trial's run has logged its first epoch, then take the server away
-        deadline = time.monotonic() + 300
-        run_id = None
-        while run_id is None:
-            assert sweep.poll() is None, f"the sweep ended before the outage:\n{sweep.stderr.read()[-4000:]}"
-            assert time.monotonic() < deadline, "the trial never logged an epoch to MLflow"
-            experiment = client.get_experiment_by_name("outage")
-            if experiment is not None:
-                for run in client.search_runs([experiment.experiment_id]):
-                    if PARENT_TAG in run.data.tags and "val/loss" in run.data.metrics:
-                        run_id = run.info.run_id
-            time.sleep(0.2)
         stack.mlflow.stop()
         stdout, stderr = sweep.communicate(timeout=600)
     finally:
