@@ -72,16 +72,25 @@ def _sweep_parser(prog: str, *, launcher: bool) -> argparse.ArgumentParser:
         description="Run or join an Optuna hyperparameter study of pinowave training runs.",
     )
     parser.add_argument("--config", required=True, type=Path, help="study file (sweeps/*.yaml)")
-    parser.add_argument("--n-trials", type=int, help="total trials over all workers (budget)")
-    parser.add_argument("--timeout", type=float, help="start no new trial after this many seconds")
+    parser.add_argument(
+        "--n-trials", type=int, metavar="K", help="total trials over all workers (budget)"
+    )
+    parser.add_argument(
+        "--timeout", type=float, metavar="S", help="start no new trial after this many seconds"
+    )
     parser.add_argument(
         "--storage",
+        metavar="URL",
         help="journal file path or database URL (default: a journal next to the MLflow store)",
     )
-    parser.add_argument("--study-name", help="name of the study in the storage")
+    parser.add_argument("--study-name", metavar="NAME", help="name of the study in the storage")
     if launcher:
         parser.add_argument(
-            "--workers", type=int, default=1, help="worker processes on this machine (default 1)"
+            "--workers",
+            type=int,
+            default=1,
+            metavar="N",
+            help="worker processes on this machine (default 1)",
         )
         parser.add_argument(
             "--retry-failed",
@@ -296,9 +305,13 @@ def report_main(argv: Sequence[str] | None = None) -> int:
         description="Tabulate a study like paper Table A1 (Markdown, CSV, plot, MLflow).",
     )
     parser.add_argument("study", help="study name, or the study file (sweeps/*.yaml)")
-    parser.add_argument("--storage", help="journal file path or database URL")
+    parser.add_argument("--storage", metavar="URL", help="journal file path or database URL")
     parser.add_argument(
-        "--out", type=Path, default=Path("sweep-reports"), help="folder (default sweep-reports)"
+        "--out",
+        type=Path,
+        default=Path("sweep-reports"),
+        metavar="DIR",
+        help="folder (default sweep-reports)",
     )
     parser.add_argument(
         "--paper-table",
