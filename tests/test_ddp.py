@@ -6,7 +6,8 @@ is exactly one global batch, so every optimiser step sees the same four samples 
 whatever order the samplers draw them in; the validation split (four samples) divides evenly
 between the ranks, so DistributedSampler pads nothing. The validation loss and SSP of every
 epoch must then agree to floating-point tolerance, and the DDP run must have written one
-MLflow run and one checkpoint folder (rank 0 only).
+MLflow run and one checkpoint folder (rank 0 only). That run is marked slow (about two
+minutes on two cores); a fast test checks that the config builds a gloo DDP trainer.
 """
 
 from __future__ import annotations
@@ -29,7 +30,27 @@ WORLD_SIZE = 2
 EPOCHS = 2
 COMPARED = ("val/loss", "val/ssp_eta", "val/ssp_phis", "train/loss")
 
-pytestmark = [pytest.mark.slow, pytest.mark.timeout(600)]
+
+def test_ddp_config_builds_a_gloo_ddp_trainer_on_cpu(tmp_path):
+    """conf/trainer/ddp.yaml is accepted by the training CLI and gives DDP over gloo on CPUs."""
+    from lightning.pytorch.strategies import DDPStrategy
+
+    from pinowave.training.cli import PinowaveCLI
+
+    store = fixtures.write_store(tmp_path / "store.h5")
+    config = fixtures.write_config(tmp_path / "config.yaml", fixtures.tiny_config(store, tmp_path))
+    cli = PinowaveCLI(
+        ["--config", str(config), "--trainer", str(DDP_CONFIG),
+         "--trainer.accelerator=cpu", f"--trainer.devices={WORLD_SIZE}"],
+        run=False,
+    )
+    strategy = cli.trainer.strategy
+    assert isinstance(strategy, DDPStrategy)
+    assert strategy._get_process_group_backend() == "gloo"
+    assert cli.trainer.world_size == WORLD_SIZE and cli.trainer.num_nodes == 1
+    assert cli.trainer._accelerator_connector.use_distributed_sampler
+
+
 
 
 def _environment(tmp_path: Path) -> dict[str, str]:
@@ -70,6 +91,8 @@ def _history(client, run_id: str, key: str) -> dict[int, float]:
     return {m.step: m.value for m in client.get_metric_history(run_id, key)}
 
 
+@pytest.mark.slow
+@pytest.mark.timeout(600)
 def test_ddp_matches_single_process(tmp_path, monkeypatch):
     monkeypatch.setattr(fixtures, "SPLITS", SPLITS)
     store = fixtures.write_store(tmp_path / "store.h5")
