@@ -307,9 +307,15 @@ WORKER_SCRIPT = textwrap.dedent(
         time.sleep(0.3)
         return TrialResult(value=float(context.params["model.layers"]))
 
+    def create_parent_run(study):
+        with open(sys.argv[3], "a") as log:  # stands for the MLflow parent run
+            log.write("created\\n")
+        study.set_user_attr(PARENT_RUN_ATTR, "parent")
+
     spec = load_study_spec(sys.argv[1])
     storage = open_storage(sys.argv[2])
-    study = open_study(spec, storage, on_create=lambda s: s.set_user_attr(PARENT_RUN_ATTR, None))
+    study = open_study(spec, storage, on_create=create_parent_run)
+    assert study.user_attrs[PARENT_RUN_ATTR] == "parent"
     print(run_worker(study, storage, spec, objective).trials)
     """
 )
@@ -319,12 +325,9 @@ def test_two_worker_processes_share_one_grid_exactly_once(tmp_path, storage_url)
     path = study_file(tmp_path, search_space={"model.layers": [1, 2, 3, 4], "model.width": [4, 8]})
     script = tmp_path / "worker.py"
     script.write_text(WORKER_SCRIPT)
-    workers = [
-        subprocess.Popen(
-            [sys.executable, str(script), str(path), storage_url], stdout=subprocess.PIPE, text=True
-        )
-        for _ in range(2)
-    ]
+    created = tmp_path / "parent_runs.txt"
+    command = [sys.executable, str(script), str(path), storage_url, str(created)]
+    workers = [subprocess.Popen(command, stdout=subprocess.PIPE, text=True) for _ in range(2)]
     try:
         outputs = [w.communicate(timeout=120)[0] for w in workers]
     finally:
@@ -335,6 +338,7 @@ def test_two_worker_processes_share_one_grid_exactly_once(tmp_path, storage_url)
     assert [w.returncode for w in workers] == [0, 0], outputs
     ran = [yaml.safe_load(out.strip().splitlines()[-1]) for out in outputs]
     assert sorted(ran[0] + ran[1]) == list(range(8))  # no trial twice, none left out
+    assert created.read_text() == "created\n"  # one parent run, made by the creator only
     study = optuna.load_study(study_name="study", storage=open_storage(storage_url))
     completed = sorted(
         tuple(t.params.values()) for t in study.get_trials(states=(TrialState.COMPLETE,))
