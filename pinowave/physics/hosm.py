@@ -6,11 +6,13 @@ West et al. (1987), paper Eqs. (4)-(7). Fields are periodic along x.
 """
 
 import math
+from collections.abc import Callable
 
 import torch
 
-from pinowave.physics.constants import PhysicsInputError
-from pinowave.physics.spectral import wavenumbers
+from pinowave.physics.constants import GRAVITY, PhysicsInputError
+from pinowave.physics.dispersion import angular_frequency
+from pinowave.physics.spectral import spectral_derivative, wavenumbers
 
 
 def _check_field(caller: str, name: str, value: object) -> torch.Tensor:
@@ -64,50 +66,59 @@ def vertical_derivative_factors(k: torch.Tensor, depth: float, max_derivative: i
 
 def _vertical_velocity_orders_last_axis(
     eta: torch.Tensor,
-    phis_hat: torch.Tensor,
+    first_derivatives: torch.Tensor,
     factors: torch.Tensor,
     n: int,
     order: int,
 ) -> list[torch.Tensor]:
-    """W^(1) ... W^(M) on the last axis (paper Eqs. 6-7), from physical eta and rfft(phis).
+    """W^(1) ... W^(M) on the last axis (paper Eqs. 6-7).
 
     Args:
         eta: Elevation on the grid, ``(..., n)``.
-        phis_hat: ``rfft(phis, norm="forward")`` on the same grid, ``(..., n // 2 + 1)``.
-        factors: ``vertical_derivative_factors`` with at least ``order`` derivatives,
-            ``(>= order + 1, n // 2 + 1)``.
+        first_derivatives: d^l Phi^(1) / dz^l at z = 0 for l = 1 .. M on the same grid,
+            ``(..., M, n)`` (the caller may compute them in one FFT with other fields).
+        factors: ``vertical_derivative_factors`` with at least ``order`` derivatives on the
+            grid's rfft modes, ``(>= order + 1, n // 2 + 1)``.
         n: Number of grid points.
         order: M.
 
     Returns:
         ``[W^(1), ..., W^(M)]``, each ``(..., n)``.
     """
-    # eta^l / l! for l = 0 .. M-1; l = 0 is the scalar 1 (kept as a Python number).
-    eta_powers: list[torch.Tensor | float] = [1.0]
-    for power in range(1, order):
-        eta_powers.append(eta if power == 1 else eta_powers[-1] * eta / power)
+    # eta^l / l! for l = 1 .. M-1 (index 0 unused: the l = 0 factor is 1).
+    eta_powers: list[torch.Tensor | None] = [None, eta]
+    for power in range(2, order):
+        eta_powers.append(eta_powers[-1] * (eta / power))
     w_orders: list[torch.Tensor | None] = [None] * (order + 1)
-    potential_orders: list[torch.Tensor | None] = [None] * (order + 1)
-    source_hat = phis_hat
+    # sums[m] = sum_l eta^l / l! d^l Phi^(m-l) / dz^l, so that Phi^(m)(x, 0) = -sums[m]; the
+    # sign is applied once, in Fourier space.
+    sums: list[torch.Tensor | None] = [None] * (order + 1)
+    derivatives = first_derivatives
     for source in range(1, order + 1):
-        # d^l Phi^(source) / dz^l at z = 0 for l = 1 .. M - source + 1, in one inverse FFT:
+        # derivatives[..., l - 1, :] = d^l Phi^(source) / dz^l at z = 0, l = 1 .. M - source + 1:
         # l <= M - source builds the higher potentials, l = M - source + 1 ends W^(M).
         n_derivatives = order - source + 1
-        derivatives = torch.fft.irfft(
-            factors[1 : n_derivatives + 1] * source_hat.unsqueeze(-2), n=n, dim=-1, norm="forward"
-        )
         for power in range(n_derivatives):
             # W^(m) += eta^l / l! * d^(l+1) Phi^(m-l) / dz^(l+1), m = source + l   (Eq. 7)
-            target = source + power
-            term = eta_powers[power] * derivatives[..., power, :]
-            w_orders[target] = term if w_orders[target] is None else w_orders[target] + term
+            target, derivative = source + power, derivatives[..., power, :]
+            if w_orders[target] is None:
+                w_orders[target] = derivative if power == 0 else eta_powers[power] * derivative
+            elif power == 0:
+                w_orders[target] = w_orders[target] + derivative
+            else:
+                w_orders[target] = torch.addcmul(w_orders[target], eta_powers[power], derivative)
         for power in range(1, n_derivatives):
             # Phi^(m) -= eta^l / l! * d^l Phi^(m-l) / dz^l, m = source + l   (Eq. 6)
-            target = source + power
-            term = eta_powers[power] * derivatives[..., power - 1, :]
-            potential_orders[target] = -term if potential_orders[target] is None else potential_orders[target] - term
+            target, derivative = source + power, derivatives[..., power - 1, :]
+            if sums[target] is None:
+                sums[target] = eta_powers[power] * derivative
+            else:
+                sums[target] = torch.addcmul(sums[target], eta_powers[power], derivative)
         if source < order:
-            source_hat = torch.fft.rfft(potential_orders[source + 1], dim=-1, norm="forward")
+            next_hat = torch.fft.rfft(sums[source + 1], dim=-1, norm="forward")
+            derivatives = torch.fft.irfft(
+                -factors[1:n_derivatives] * next_hat.unsqueeze(-2), n=n, dim=-1, norm="forward"
+            )
     return [w for w in w_orders[1:]]
 
 
@@ -155,7 +166,8 @@ def vertical_velocity(
     k = wavenumbers(n, dx, dtype=eta.dtype, device=eta.device)
     factors = vertical_derivative_factors(k, depth, order)
     phis_hat = torch.fft.rfft(phis_last, dim=-1, norm="forward")
-    orders = _vertical_velocity_orders_last_axis(eta_last, phis_hat, factors, n, order)
+    first_derivatives = torch.fft.irfft(factors[1:] * phis_hat.unsqueeze(-2), n=n, dim=-1, norm="forward")
+    orders = _vertical_velocity_orders_last_axis(eta_last, first_derivatives, factors, n, order)
     orders = [w.movedim(-1, dim) for w in orders]
     if return_orders:
         return orders
@@ -163,3 +175,468 @@ def vertical_velocity(
     for w in orders[1:]:
         total = total + w
     return total
+
+
+# --------------------------------------------------------------------------------------------
+# Time integration of the Zakharov equations (paper Eqs. 1-2)
+# --------------------------------------------------------------------------------------------
+
+TRUNCATIONS = ("consistent", "full")
+RAMP_EXPONENT = 4
+"""Exponent n of the Dommermuth (2000) ramp 1 - exp(-(t / T_a)^n)."""
+
+DIVERGENCE_ENERGY_GROWTH = 10.0
+"""A sample whose quadratic wave energy grows by this factor is declared diverged."""
+
+DEFAULT_STEPS_PER_SHORTEST_PERIOD = 20
+"""Default time step: this many RK4 steps per period of the shortest resolved wave."""
+
+
+class SimulationDiverged(ValueError):
+    """A HOSM run produced non-finite values or unbounded energy growth.
+
+    Attributes:
+        sample_indices: Indices of the diverged samples in the flattened leading (batch)
+            dimensions of the initial condition (``[0]`` for a single unbatched sample).
+        time: Simulated time [s] at which the divergence was detected.
+    """
+
+    def __init__(self, sample_indices: list[int], time: float):
+        self.sample_indices = list(sample_indices)
+        self.time = float(time)
+        super().__init__(
+            f"HOSM simulation diverged at t = {self.time:.3f} s for batch index(es) {self.sample_indices} "
+            f"(non-finite values or wave energy grown {DIVERGENCE_ENERGY_GROWTH:g}x); drop or soften these samples"
+        )
+
+
+def _fft_friendly_size(minimum: int) -> int:
+    """Smallest n >= minimum whose prime factors are 2, 3 and 5 (fast FFT lengths)."""
+    n = minimum
+    while True:
+        rest = n
+        for prime in (2, 3, 5):
+            while rest % prime == 0:
+                rest //= prime
+        if rest == 1:
+            return n
+        n += 1
+
+
+class _ZakharovSpectralOperator:
+    """Precomputed Fourier operators of the Zakharov equations on one grid.
+
+    The state is the pair of rfft coefficients (``norm="forward"``) of eta and Phi^s on the
+    resolved modes j = 0 .. ceil(nx / 2) - 1 (the Nyquist mode of even grids is not kept: it
+    has no well-defined derivative), stacked as a complex tensor ``(..., 2, n_modes)``; with
+    ``max_wavenumber`` only the modes k <= max_wavenumber are kept (a sharp low-pass filter).
+    Nonlinear products are evaluated on a grid of ``n_pad >= (P + 1) n_modes`` points
+    (``(P + 1) nx / 2`` without filter), P the largest number of factors in a product
+    (Orszag's 3/2 rule generalised), so every kept mode is free of aliasing.
+    """
+
+    def __init__(
+        self,
+        nx: int,
+        dx: float,
+        depth: float,
+        order: int,
+        truncation: str,
+        dtype: torch.dtype,
+        device: torch.device,
+        max_wavenumber: float | None = None,
+    ):
+        self.nx, self.order, self.truncation = nx, order, truncation
+        length = nx * dx
+        resolved_modes = (nx + 1) // 2
+        if max_wavenumber is None:
+            self.n_modes = resolved_modes
+        else:
+            self.n_modes = min(resolved_modes, math.floor(max_wavenumber * length / (2.0 * math.pi) + 1e-9) + 1)
+        # Consistent truncation: products of at most P = M factors (e.g. eta^(M-1) d^M Phi^(1)
+        # in W^(M), eta_x^2 W^(M-2), W^(i) W^(j) with i + j <= M); full products go up to
+        # eta_x^2 W^(M) W^(M): P = 2M + 2.
+        # A product of P fields with modes j < n_modes has modes up to P (n_modes - 1); on
+        # n_pad >= (P + 1) n_modes points its aliases fold back above every kept mode.
+        factors_in_products = order if truncation == "consistent" else 2 * order + 2
+        self.n_pad = _fft_friendly_size(max(2 * self.n_modes, (factors_in_products + 1) * self.n_modes))
+        k_pad = wavenumbers(self.n_pad, length / self.n_pad, dtype=dtype, device=device)
+        self.vertical_factors = vertical_derivative_factors(k_pad, depth, order)
+        k = k_pad[: self.n_modes]
+        self.k = k
+        self.ik = 1j * k
+        self.omega = torch.sqrt(GRAVITY * self.vertical_factors[1, : self.n_modes])
+        # Rows of the first inverse FFT: eta, eta_x from eta_hat; Phi^s_x, d^l Phi / dz^l from phi_hat.
+        self.eta_multipliers = torch.stack((torch.ones_like(self.ik), self.ik))
+        self.phi_multipliers = torch.cat((self.ik.unsqueeze(0), self.vertical_factors[1:, : self.n_modes].to(self.ik.dtype)))
+        self.half_for_phi = torch.tensor([[1.0], [0.5]], dtype=dtype, device=device)
+        self.is_linear = order == 1 and truncation == "consistent"
+
+    def to_state(self, eta: torch.Tensor, phis: torch.Tensor) -> torch.Tensor:
+        """Physical ``(..., nx)`` fields -> state ``(..., 2, n_modes)``."""
+        return torch.fft.rfft(torch.stack((eta, phis), dim=-2), dim=-1, norm="forward")[..., : self.n_modes]
+
+    def to_fields(self, state: torch.Tensor, n: int | None = None) -> torch.Tensor:
+        """State ``(..., 2, n_modes)`` -> physical ``(..., 2, n)`` on ``n`` points (default nx)."""
+        n = n or self.nx
+        return torch.fft.irfft(state, n=n, dim=-1, norm="forward")
+
+    def quadratic_energy(self, state: torch.Tensor) -> torch.Tensor:
+        """Linear-theory energy / rho per unit area, 0.5 sum (g |eta_j|^2 + k tanh(kd) |phi_j|^2) x 2."""
+        weights = torch.full_like(self.k, 2.0)
+        weights[0] = 1.0
+        density = GRAVITY * state[..., 0, :].abs().square() + self.omega.square() / GRAVITY * state[..., 1, :].abs().square()
+        return 0.5 * (weights * density).sum(-1)
+
+    def propagator(self, tau: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Exact linear evolution over tau: (cos, eta<-phi, phi<-eta) coefficients per mode.
+
+        eta_j(tau) = cos(w tau) eta_j + (w / g) sin(w tau) phi_j,
+        phi_j(tau) = cos(w tau) phi_j - (g / w) sin(w tau) eta_j,
+        which solve eta_t = k tanh(kd) phi, phi_t = -g eta; the mean mode (w = 0) keeps eta
+        and gains -g tau eta in phi.
+        """
+        phase = self.omega * tau
+        cosine = torch.cos(phase)
+        sine = torch.sin(phase)
+        safe_omega = torch.where(self.omega > 0, self.omega, torch.ones_like(self.omega))
+        eta_from_phi = torch.where(self.omega > 0, safe_omega / GRAVITY * sine, torch.zeros_like(sine))
+        phi_from_eta = torch.where(self.omega > 0, -GRAVITY / safe_omega * sine, torch.full_like(sine, -GRAVITY * tau))
+        return cosine, eta_from_phi, phi_from_eta
+
+    @staticmethod
+    def propagate(state: torch.Tensor, coefficients: tuple[torch.Tensor, torch.Tensor, torch.Tensor]) -> torch.Tensor:
+        cosine, eta_from_phi, phi_from_eta = coefficients
+        eta, phi = state[..., 0, :], state[..., 1, :]
+        return torch.stack((cosine * eta + eta_from_phi * phi, cosine * phi + phi_from_eta * eta), dim=-2)
+
+    def linear_rhs(self, state: torch.Tensor) -> torch.Tensor:
+        """Linear part (eta_t, phi_t) = (k tanh(kd) phi, -g eta) in Fourier space."""
+        eta, phi = state[..., 0, :], state[..., 1, :]
+        return torch.stack((self.omega.square() / GRAVITY * phi, -GRAVITY * eta), dim=-2)
+
+    def nonlinear_rhs(self, state: torch.Tensor, ramp: float = 1.0) -> torch.Tensor:
+        """Nonlinear part of (eta_t, Phi^s_t) of Eqs. (1)-(2), in Fourier space ``(..., 2, n_modes)``.
+
+        eta_t = W^(1) + N_eta, Phi^s_t = -g eta + N_phi with, for the consistent truncation
+        (West et al. 1987), W_{<=p} = W^(1) + ... + W^(p) and [W^2]_{<=p} = sum_{i+j<=p} W^(i) W^(j):
+            N_eta = -eta_x Phi^s_x + (W_{<=M} - W^(1)) + eta_x^2 W_{<=M-2}
+            N_phi = -1/2 (Phi^s_x)^2 + 1/2 [W^2]_{<=M} + 1/2 eta_x^2 [W^2]_{<=M-2}
+        (the quadratic terms -eta_x Phi^s_x and -1/2 (Phi^s_x)^2 are of order 2 and enter for
+        M >= 2), and for ``"full"`` products with W = W_{<=M}:
+            N_eta = -eta_x Phi^s_x + (W - W^(1)) + eta_x^2 W
+            N_phi = -1/2 (Phi^s_x)^2 + 1/2 W^2 (1 + eta_x^2).
+        Both are multiplied by ``ramp``.
+        """
+        order, n_pad = self.order, self.n_pad
+        if self.is_linear or ramp == 0.0:
+            return torch.zeros_like(state)
+        eta_hat, phi_hat = state[..., 0:1, :], state[..., 1:2, :]
+        # One inverse FFT for eta, eta_x, Phi^s_x and d^l Phi^(1) / dz^l, l = 1 .. M; irfft
+        # zero-pads the kept modes to the n_pad grid.
+        spectra = torch.cat((eta_hat * self.eta_multipliers, phi_hat * self.phi_multipliers), dim=-2)
+        fields = torch.fft.irfft(spectra, n=n_pad, dim=-1, norm="forward")
+        eta, eta_x, phi_x = fields[..., 0, :], fields[..., 1, :], fields[..., 2, :]
+        w = _vertical_velocity_orders_last_axis(eta, fields[..., 3:, :], self.vertical_factors, n_pad, order)
+        slope_squared = eta_x.square()
+        products = fields.new_empty(fields.shape[:-2] + (2, n_pad))
+        n_eta, twice_n_phi = products[..., 0, :], products[..., 1, :]
+        if self.truncation == "full":
+            w_total = w[0]
+            for term in w[1:]:
+                w_total = w_total + term
+            torch.addcmul(w_total - w[0], w_total, slope_squared, out=n_eta)
+            n_eta.addcmul_(eta_x, phi_x, value=-1.0)
+            w_squared = w_total.square()
+            torch.addcmul(w_squared, w_squared, slope_squared, out=twice_n_phi)
+            twice_n_phi.addcmul_(phi_x, phi_x, value=-1.0)
+        else:
+            # prefix[p] = W_{<=p}; [W^2]_{<=p} = sum_{i=1}^{p-1} W^(i) W_{<=p-i}.
+            prefix = [None, w[0]]
+            for term in w[1:]:
+                prefix.append(prefix[-1] + term)
+
+            def w_squared_up_to(p: int) -> torch.Tensor:
+                total = w[0] * prefix[p - 1]
+                for i in range(2, p):
+                    total = torch.addcmul(total, w[i - 1], prefix[p - i])
+                return total
+
+            torch.addcmul(prefix[order] - w[0], eta_x, phi_x, value=-1.0, out=n_eta)
+            if order >= 3:
+                n_eta.addcmul_(slope_squared, prefix[order - 2])
+            torch.addcmul(w_squared_up_to(order), phi_x, phi_x, value=-1.0, out=twice_n_phi)
+            if order >= 4:
+                twice_n_phi.addcmul_(slope_squared, w_squared_up_to(order - 2))
+        nonlinear = torch.fft.rfft(products, dim=-1, norm="forward")[..., : self.n_modes]
+        return nonlinear * (ramp * self.half_for_phi)
+
+
+def _ramp(time: float, ramp_time: float) -> float:
+    """Dommermuth (2000) ramp of the nonlinear terms, 1 - exp(-(t / T_a)^n), n = 4."""
+    if ramp_time <= 0:
+        return 1.0
+    return 1.0 - math.exp(-((time / ramp_time) ** RAMP_EXPONENT))
+
+
+def _lawson_rk4_step(
+    operator: _ZakharovSpectralOperator,
+    state: torch.Tensor,
+    time: float,
+    step: float,
+    half: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+    full: tuple[torch.Tensor, torch.Tensor, torch.Tensor],
+    ramp_time: float,
+) -> torch.Tensor:
+    """One integrating-factor ("Lawson") RK4 step: classical RK4 on v = L(-t) U.
+
+    The linear part is exact for any step (no CFL limit from the fast short waves); the
+    nonlinear part has the fourth-order error of RK4.
+    """
+    propagate = operator.propagate
+    if operator.is_linear:
+        return propagate(state, full)
+
+    def nonlinear(u: torch.Tensor, t: float) -> torch.Tensor:
+        return operator.nonlinear_rhs(u, _ramp(t, ramp_time))
+
+    half_time, end_time = time + 0.5 * step, time + step
+    state_half = propagate(state, half)
+    k1 = nonlinear(state, time)
+    k2 = nonlinear(propagate(state + (0.5 * step) * k1, half), half_time)
+    k3 = nonlinear(state_half + (0.5 * step) * k2, half_time)
+    state_full = propagate(state_half, half)
+    k4 = nonlinear(state_full + step * propagate(k3, half), end_time)
+    increment = propagate(k1, full) + 2.0 * propagate(k2 + k3, half) + k4
+    return state_full + (step / 6.0) * increment
+
+
+def default_time_step(max_wavenumber: float, depth: float) -> float:
+    """Default RK4 step [s]: 1/20 of the period of the shortest wave kept, omega_max dt = 0.31.
+
+    The integrating factor removes the stability limit of the linear part; what is left is
+    the accuracy of the nonlinear terms, which in the rotating frame of the integrating
+    factor oscillate at up to the frequency omega_max of the shortest kept wave. On the paper
+    grid (512 points over 2000 m, omega_max = 2.8 rad/s) this gives 0.11 s; with the measured
+    SSP of the time-stepping error after 300 s at steepness 0.13 (Lp = 100 m) of 2e-4, against
+    4.6e-3 for omega_max dt = 0.56 (see docs/physics.md).
+
+    Args:
+        max_wavenumber: Largest wavenumber in the simulation [rad/m] (pi / dx without cutoff).
+        depth: Water depth [m].
+    """
+    shortest_period = 2.0 * math.pi / angular_frequency(max_wavenumber, depth)
+    return shortest_period / DEFAULT_STEPS_PER_SHORTEST_PERIOD
+
+
+def _check_simulation_arguments(
+    eta0: torch.Tensor,
+    phis0: torch.Tensor,
+    dx: float,
+    depth: float,
+    order: int,
+    t_out: object,
+    ramp_time: float,
+    truncation: str,
+    dt: float | None,
+    max_wavenumber: float | None,
+) -> list[float]:
+    _check_common("simulate", eta0, phis0, dx, depth, order)
+    if eta0.shape[-1] < 4:
+        raise PhysicsInputError(f"simulate: need at least 4 grid points along x, got {eta0.shape[-1]}")
+    if truncation not in TRUNCATIONS:
+        raise PhysicsInputError(f"simulate: truncation must be one of {TRUNCATIONS}, got {truncation!r}")
+    if not isinstance(ramp_time, (int, float)) or not math.isfinite(ramp_time) or ramp_time < 0:
+        raise PhysicsInputError(f"simulate: ramp_time must be a finite float >= 0, got {ramp_time!r}")
+    if dt is not None and (not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0):
+        raise PhysicsInputError(f"simulate: dt must be a positive float or None, got {dt!r}")
+    if max_wavenumber is not None and (
+        not isinstance(max_wavenumber, (int, float)) or not math.isfinite(max_wavenumber) or max_wavenumber <= 0
+    ):
+        raise PhysicsInputError(f"simulate: max_wavenumber must be a positive float [rad/m] or None, got {max_wavenumber!r}")
+    if isinstance(t_out, torch.Tensor):
+        times = t_out.detach().double().reshape(-1).tolist() if t_out.ndim <= 1 else None
+    else:
+        try:
+            times = [float(t) for t in t_out]  # type: ignore[union-attr]
+        except (TypeError, ValueError):
+            times = None
+    if not times:
+        raise PhysicsInputError(f"simulate: t_out must be a non-empty 1-D sequence of times, got {t_out!r}")
+    if not all(math.isfinite(t) for t in times) or times[0] < 0 or any(b <= a for a, b in zip(times, times[1:])):
+        raise PhysicsInputError(
+            f"simulate: t_out must be finite, start at t >= 0 and increase strictly, got {times[:3]}...{times[-1:]}"
+        )
+    return times
+
+
+def simulate(
+    eta0: torch.Tensor,
+    phis0: torch.Tensor,
+    *,
+    dx: float,
+    depth: float,
+    order: int = 4,
+    t_out: torch.Tensor | list[float],
+    ramp_time: float = 0.0,
+    truncation: str = "consistent",
+    dt: float | None = None,
+    on_step: Callable[[float], None] | None = None,
+    max_wavenumber: float | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Evolve (eta, Phi^s) by the HOSM Zakharov equations (paper Eqs. 1-2), periodic in x.
+
+    The linear part is integrated exactly per Fourier mode (integrating factor, rotation at
+    omega(k) = sqrt(g k tanh(kd))) and the nonlinear part with classical RK4 at a fixed step
+    (integrating-factor "Lawson" RK4), fourth order in the step. The step is ``dt`` (default
+    ``default_time_step``) shortened so that it divides every interval between outputs. W
+    follows from the series of order M (``vertical_velocity``), nonlinear products are
+    dealiased by zero-padding (see ``nonlinear_rhs`` of the operator) and truncated
+    consistently (West et al. 1987, as HOS-ocean) or as full products. With ``ramp_time`` T_a
+    > 0 the nonlinear terms are multiplied by 1 - exp(-(t / T_a)^4) (Dommermuth 2000), so a
+    linear initial condition adjusts smoothly to the nonlinear dynamics.
+
+    Args:
+        eta0: Initial elevation [m], ``(..., nx)``, float32 or float64, CPU or CUDA.
+        phis0: Initial surface potential [m^2/s], same shape, dtype and device.
+        dx: Grid spacing [m]; the domain is nx dx long.
+        depth: Water depth [m], ``math.inf`` for deep water.
+        order: HOSM order M (1 = linear theory with the consistent truncation).
+        t_out: Output times [s], strictly increasing, starting at 0 or later; a time 0
+            returns the initial state.
+        ramp_time: T_a [s] of the nonlinear ramp, 0 for none.
+        truncation: ``"consistent"`` (default) or ``"full"``.
+        dt: Largest time step [s] (default ``default_time_step(nx, dx, depth)``).
+        on_step: Called with the simulated time [s] after each time step (progress).
+
+    Returns:
+        ``(eta, phis)``, each ``(..., nx, len(t_out))``, dtype and device of ``eta0``. The
+        Nyquist mode of even grids is not resolved and is absent from the outputs.
+
+    Raises:
+        PhysicsInputError: On invalid arguments.
+        SimulationDiverged: If a sample becomes non-finite or its energy grows
+            ``DIVERGENCE_ENERGY_GROWTH``-fold; ``.sample_indices`` lists the flattened batch
+            indices and the message names them and the time.
+    """
+    times = _check_simulation_arguments(eta0, phis0, dx, depth, order, t_out, ramp_time, truncation, dt, max_wavenumber)
+    nx = eta0.shape[-1]
+    batch_shape = eta0.shape[:-1]
+    operator = _ZakharovSpectralOperator(nx, dx, depth, order, truncation, eta0.dtype, eta0.device, max_wavenumber)
+    state = operator.to_state(eta0.reshape(-1, nx), phis0.reshape(-1, nx))
+    initial_energy = operator.quadratic_energy(state)
+    max_step = dt if dt is not None else default_time_step(float(operator.k[-1]), depth)
+    propagators: dict[float, tuple] = {}
+    outputs = []
+    time = 0.0
+    for target in times:
+        interval = target - time
+        n_steps = math.ceil(interval / max_step - 1e-9) if interval > 0 else 0
+        if n_steps:
+            step = interval / n_steps
+            if step not in propagators:
+                propagators[step] = (operator.propagator(0.5 * step), operator.propagator(step))
+            half, full = propagators[step]
+            start = time
+            for index in range(n_steps):
+                state = _lawson_rk4_step(operator, state, start + index * step, step, half, full, ramp_time)
+                time = start + (index + 1) * step if index + 1 < n_steps else target
+                _raise_if_diverged(operator, state, initial_energy, time)
+                if on_step is not None:
+                    on_step(time)
+        outputs.append(operator.to_fields(state))
+    fields = torch.stack(outputs, dim=-1)  # (batch, 2, nx, nt)
+    eta = fields[:, 0].reshape(batch_shape + (nx, len(times)))
+    phis = fields[:, 1].reshape(batch_shape + (nx, len(times)))
+    return eta, phis
+
+
+def _raise_if_diverged(
+    operator: _ZakharovSpectralOperator, state: torch.Tensor, initial_energy: torch.Tensor, time: float
+) -> None:
+    energy = operator.quadratic_energy(state)
+    diverged = ~torch.isfinite(energy) | (energy > DIVERGENCE_ENERGY_GROWTH * initial_energy)
+    if bool(diverged.any()):
+        raise SimulationDiverged(torch.nonzero(diverged).flatten().tolist(), time)
+
+
+def zakharov_rhs(
+    eta: torch.Tensor,
+    phis: torch.Tensor,
+    *,
+    dx: float,
+    depth: float,
+    order: int = 4,
+    truncation: str = "consistent",
+    ramp: float = 1.0,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Time derivatives (eta_t, Phi^s_t) of the Zakharov equations (paper Eqs. 1-2).
+
+    The same operator that ``simulate`` integrates: eta_t = W^(1) + N_eta and
+    Phi^s_t = -g eta + N_phi with the nonlinear terms dealiased and truncated as documented in
+    ``simulate``, here evaluated once and returned in physical space.
+
+    Args:
+        eta: Elevation [m], ``(..., nx)``, periodic along the last axis.
+        phis: Surface potential [m^2/s], same shape, dtype and device.
+        dx: Grid spacing [m].
+        depth: Water depth [m], ``math.inf`` for deep water.
+        order: HOSM order M.
+        truncation: ``"consistent"`` or ``"full"``.
+        ramp: Factor on the nonlinear terms (the ramp value; 1 for the full equations).
+
+    Returns:
+        ``(eta_t [m/s], phis_t [m^2/s^2])``, each shaped like ``eta``, without the Nyquist
+        mode of even grids.
+
+    Raises:
+        PhysicsInputError: On invalid arguments.
+    """
+    _check_common("zakharov_rhs", eta, phis, dx, depth, order)
+    if truncation not in TRUNCATIONS:
+        raise PhysicsInputError(f"zakharov_rhs: truncation must be one of {TRUNCATIONS}, got {truncation!r}")
+    nx = eta.shape[-1]
+    operator = _ZakharovSpectralOperator(nx, dx, depth, order, truncation, eta.dtype, eta.device)
+    state = operator.to_state(eta, phis)
+    rhs = operator.linear_rhs(state) + operator.nonlinear_rhs(state, ramp)
+    fields = operator.to_fields(rhs)
+    return fields[..., 0, :], fields[..., 1, :]
+
+
+def wave_energy(
+    eta: torch.Tensor,
+    phis: torch.Tensor,
+    *,
+    dx: float,
+    depth: float,
+    order: int = 4,
+    dim: int = -1,
+) -> torch.Tensor:
+    """Wave energy per unit horizontal area divided by the water density, E / rho [m^3/s^2].
+
+    E / rho = 1/2 <Phi^s G(eta) Phi^s> + 1/2 g <eta^2>, <.> the mean over the periodic domain.
+    The kinetic part is Green's identity, 1/2 int |grad Phi|^2 dV = 1/2 oint Phi dPhi/dn dS,
+    where only the free surface contributes (no flux through the bottom, periodic sides) and
+    dPhi/dn dS = (Phi_z - eta_x Phi_x)|_{z=eta} dx. With Phi_x|_eta = Phi^s_x - eta_x W this is
+    the Dirichlet-Neumann operator G(eta) Phi^s = W (1 + eta_x^2) - eta_x Phi^s_x, which is
+    also eta_t by the kinematic condition (Eq. 1); W comes from the HOSM series of order M,
+    without dealiasing.
+
+    Args:
+        eta: Elevation [m], ``(..., nx, ...)``, periodic along ``dim``.
+        phis: Surface potential [m^2/s], same shape, dtype and device.
+        dx: Grid spacing [m].
+        depth: Water depth [m], ``math.inf`` for deep water.
+        order: Order M of the series for W.
+        dim: The x axis (``-2`` for ``(..., nx, nt)`` fields gives one energy per time).
+
+    Returns:
+        E / rho with axis ``dim`` removed.
+    """
+    w = vertical_velocity(eta, phis, dx=dx, depth=depth, order=order, dim=dim)
+    eta_x = spectral_derivative(eta, dx, dim=dim)
+    phis_x = spectral_derivative(phis, dx, dim=dim)
+    normal_velocity = w * (1.0 + eta_x.square()) - eta_x * phis_x
+    kinetic = 0.5 * (phis * normal_velocity).mean(dim)
+    potential = 0.5 * GRAVITY * eta.square().mean(dim)
+    return kinetic + potential
