@@ -10,6 +10,9 @@
 #   pinowave sweep-report sweeps/radar_paper.yaml                   # Table A2, ours vs paper
 study_name: radar_paper
 base_config: ../conf/radar_paper.yaml
+overrides:
+  - --test_after_fit=false           # trials are ranked on the validation set; test the winner
+  - --checkpoint.save_last=false     # an interrupted trial restarts; keep only the best weights
 search_space:
   model.layers: [2, 3, 4]
   model.modes: [64, 128, 256]
