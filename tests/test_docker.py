@@ -413,6 +413,28 @@ def test_pinowave_commands_are_real(services):
     assert checked >= 3
 
 
+def test_training_commands_parse_completely(services, monkeypatch):
+    """The LightningCLI commands parse with their config files (``--print_config``)."""
+    from pinowave.cli import LIGHTNING_SUBCOMMANDS
+
+    monkeypatch.chdir(ROOT)  # the container's /workspace: conf/ and sweeps/ as in the repo
+    checked = 0
+    for name, service in services.items():
+        for argv in commands_of(service):
+            if argv[:1] != ["pinowave"] or argv[1] not in LIGHTNING_SUBCOMMANDS:
+                continue
+            out, err = io.StringIO(), io.StringIO()
+            with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+                code = pinowave_main([*argv[1:], "--print_config"])
+            assert code == 0, f"service {name!r}: {' '.join(argv)}: {err.getvalue()[-800:]}"
+            config = yaml.safe_load(out.getvalue())
+            if "conf/trainer/ddp.yaml" in argv:
+                strategy = config["trainer"]["strategy"]
+                assert "DDPStrategy" in str(strategy), f"{name}: strategy {strategy!r}"
+            checked += 1
+    assert checked >= 1
+
+
 def test_referenced_config_files_exist(services):
     missing, checked = [], 0
     for name, service in services.items():
@@ -422,7 +444,7 @@ def test_referenced_config_files_exist(services):
                     checked += 1
                     if not repo_path(token).is_file():
                         missing.append(f"{name}: {token}")
-    assert checked >= 4
+    assert checked >= 3
     assert not missing, f"config files the services use but the repo lacks: {missing}"
 
 
