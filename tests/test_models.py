@@ -25,7 +25,9 @@ def _hyperparameter_table() -> Path | None:
     the clone (CI's layout), found from this file or from the working directory."""
     candidates = []
     if os.environ.get("PINOWAVE_SHARED"):
-        candidates.append(Path(os.environ["PINOWAVE_SHARED"]) / "reference" / TABLE_NAME)
+        candidates.append(
+            Path(os.environ["PINOWAVE_SHARED"]) / "reference" / TABLE_NAME
+        )
     candidates += [
         REPO_ROOT.parent / "shared" / "reference" / TABLE_NAME,
         Path.cwd().parent / "shared" / "reference" / TABLE_NAME,
@@ -37,11 +39,15 @@ def _table_rows() -> list:
     table = _hyperparameter_table()
     if table is None:
         reason = f"{TABLE_NAME} not found (set PINOWAVE_SHARED to the shared/ folder)"
-        return [pytest.param(None, marks=pytest.mark.skip(reason=reason), id="table-absent")]
+        return [
+            pytest.param(None, marks=pytest.mark.skip(reason=reason), id="table-absent")
+        ]
     with table.open(newline="") as handle:
         rows = list(csv.DictReader(handle))
     return [
-        pytest.param(row, id=f"{row['case']}-L{row['layers']}-m{row['modes']}-w{row['width']}")
+        pytest.param(
+            row, id=f"{row['case']}-L{row['layers']}-m{row['modes']}-w{row['width']}"
+        )
         for row in rows
     ]
 
@@ -70,7 +76,9 @@ def naive_spectral_conv(latent: torch.Tensor, conv: SpectralConv2d) -> torch.Ten
     _, _, nx, nt = latent.shape
     modes = conv.modes
     dtype = torch.complex128
-    kx = torch.cat([torch.arange(modes), torch.arange(nx - modes, nx)]).to(torch.float64)
+    kx = torch.cat([torch.arange(modes), torch.arange(nx - modes, nx)]).to(
+        torch.float64
+    )
     kt = torch.arange(modes, dtype=torch.float64)
     n = torch.arange(nx, dtype=torch.float64)
     j = torch.arange(nt, dtype=torch.float64)
@@ -93,8 +101,12 @@ def naive_spectral_conv(latent: torch.Tensor, conv: SpectralConv2d) -> torch.Ten
     if nt % 2 == 0 and modes == nt // 2 + 1:
         multiplicity[-1] = 1.0
     inverse_x = torch.exp(2j * math.pi * torch.outer(n, kx) / nx).to(dtype)
-    inverse_t = (torch.exp(2j * math.pi * torch.outer(j, kt) / nt) * multiplicity).to(dtype)
-    return torch.einsum("nk,bokl,jl->bonj", inverse_x, mixed, inverse_t).real / (nx * nt)
+    inverse_t = (torch.exp(2j * math.pi * torch.outer(j, kt) / nt) * multiplicity).to(
+        dtype
+    )
+    return torch.einsum("nk,bokl,jl->bonj", inverse_x, mixed, inverse_t).real / (
+        nx * nt
+    )
 
 
 def reference_pino_forward(model: PINO, measurements: torch.Tensor) -> torch.Tensor:
@@ -107,19 +119,31 @@ def reference_pino_forward(model: PINO, measurements: torch.Tensor) -> torch.Ten
     latent = model.lift_channels(field.unsqueeze(-1)).permute(0, 3, 1, 2)
     latent = F.pad(latent, [0, model.padding, 0, model.padding])
     for layer in model.fourier_layers:
-        pointwise = F.conv2d(latent, layer.pointwise_weight[:, :, None, None], layer.pointwise_bias)
+        pointwise = F.conv2d(
+            latent, layer.pointwise_weight[:, :, None, None], layer.pointwise_bias
+        )
         latent = F.gelu(naive_spectral_conv(latent, layer.spectral) + pointwise)
     latent = latent[..., : model.nx, : model.nt].permute(0, 2, 3, 1)
     return model.project(latent).squeeze(-1)
 
 
 def small_pino(case: str, nx: int, nt: int, **overrides) -> PINO:
-    config = dict(n_sensors=3, nx=nx, nt=nt, layers=2, modes=4, width=3, padding=3)
+    config = {
+        "n_sensors": 3,
+        "nx": nx,
+        "nt": nt,
+        "layers": 2,
+        "modes": 4,
+        "width": 3,
+        "padding": 3,
+    }
     config.update(overrides)
     return PINO(case, **config)
 
 
-def sample_input(model: PINO, batch: int = 2, dtype: torch.dtype = torch.float32) -> torch.Tensor:
+def sample_input(
+    model: PINO, batch: int = 2, dtype: torch.dtype = torch.float32
+) -> torch.Tensor:
     return torch.randn(batch, *model.input_shape, dtype=dtype)
 
 
@@ -148,12 +172,17 @@ def test_input_shape_follows_case(case):
 
 
 @pytest.mark.parametrize("case", ["buoy", "radar"])
-@pytest.mark.parametrize(("nx", "nt", "padding"), [(16, 12, 3), (15, 17, 0), (14, 9, 2)])
+@pytest.mark.parametrize(
+    ("nx", "nt", "padding"), [(16, 12, 3), (15, 17, 0), (14, 9, 2)]
+)
 def test_forward_matches_reference_implementation(case, nx, nt, padding):
     model = small_pino(case, nx, nt, padding=padding, dtype=torch.float64)
     measurements = sample_input(model, dtype=torch.float64)
     torch.testing.assert_close(
-        model(measurements), reference_pino_forward(model, measurements), rtol=1e-10, atol=1e-12
+        model(measurements),
+        reference_pino_forward(model, measurements),
+        rtol=1e-10,
+        atol=1e-12,
     )
 
 
@@ -195,7 +224,9 @@ def test_count_weights_matches_paper_table(row):
     model = PINO(case, n_sensors, 500, 500, layers, modes, width, 12, device="meta")
     counted = count_weights(model)
     assert counted == closed_form_weights(n_sensors, layers, modes, width)
-    if row["weights"]:  # the paper leaves the count out of some rows that did not fit a GPU
+    if row[
+        "weights"
+    ]:  # the paper leaves the count out of some rows that did not fit a GPU
         assert counted == int(row["weights"])
 
 
@@ -249,7 +280,9 @@ def test_gradients_match_reference_implementation(case):
         torch.testing.assert_close(got, expected, rtol=1e-9, atol=1e-12, msg=name)
 
 
-@pytest.mark.parametrize(("length", "n_modes"), [(8, 3), (8, 5), (9, 5), (9, 1), (7, 4)])
+@pytest.mark.parametrize(
+    ("length", "n_modes"), [(8, 3), (8, 5), (9, 5), (9, 1), (7, 4)]
+)
 def test_truncated_rfft_value_and_gradient(length, n_modes):
     signal = torch.randn(2, 3, length, dtype=torch.float64, requires_grad=True)
     torch.testing.assert_close(
@@ -288,7 +321,9 @@ def test_spectral_conv_matches_naive_dft(nx, nt, modes):
 def test_fourier_layer_is_gelu_of_spectral_plus_pointwise():
     layer = FourierLayer(width=4, modes=3, dtype=torch.float64)
     latent = torch.randn(2, 4, 9, 8, dtype=torch.float64)
-    pointwise = F.conv2d(latent, layer.pointwise_weight[:, :, None, None], layer.pointwise_bias)
+    pointwise = F.conv2d(
+        latent, layer.pointwise_weight[:, :, None, None], layer.pointwise_bias
+    )
     expected = F.gelu(naive_spectral_conv(latent, layer.spectral) + pointwise)
     torch.testing.assert_close(layer(latent), expected, rtol=1e-10, atol=1e-12)
 
@@ -307,7 +342,10 @@ def test_initialisation_as_the_authors():
         # loose bounds: the sample std of >= 8 Gaussian draws, far from 0.1x or 10x
         assert 0.3 * xavier_std < linear.weight.std() < 3 * xavier_std
     for layer in model.fourier_layers:
-        for weight in (layer.spectral.weight_kx_nonnegative, layer.spectral.weight_kx_negative):
+        for weight in (
+            layer.spectral.weight_kx_nonnegative,
+            layer.spectral.weight_kx_negative,
+        ):
             assert weight.min() >= 0 and weight.max() < 1 / width**2
             assert weight.mean().item() == pytest.approx(0.5 / width**2, rel=0.05)
         bound = 1 / math.sqrt(width)
@@ -348,7 +386,10 @@ def test_wrong_input_shape_error_message():
     model = PINO(device="meta")
     with pytest.raises(PINOError) as caught:
         model(torch.empty(8, 4, 500, device="meta"))
-    assert str(caught.value) == "PINO(case='buoy') expects input (batch, 5, 500), got (8, 4, 500)"
+    assert (
+        str(caught.value)
+        == "PINO(case='buoy') expects input (batch, 5, 500), got (8, 4, 500)"
+    )
 
 
 @pytest.mark.parametrize("shape", [(5, 12), (2, 1, 5, 12), (2, 12, 5)])
@@ -367,10 +408,19 @@ def test_wrong_input_dtype_raises():
 @pytest.mark.parametrize(
     ("config", "message"),
     [
-        (dict(nx=500, padding=12, modes=257), r"2\*modes=514 <= nx \+ padding = 512"),
-        (dict(nx=20, padding=0, modes=11), r"2\*modes=22 <= nx \+ padding = 20"),
-        (dict(nx=1000, nt=500, padding=12, modes=258), r"modes <= \(nt \+ padding\)//2 \+ 1 = 257"),
-        (dict(nx=40, nt=19, padding=0, modes=11), r"modes <= \(nt \+ padding\)//2 \+ 1 = 10"),
+        (
+            {"nx": 500, "padding": 12, "modes": 257},
+            r"2\*modes=514 <= nx \+ padding = 512",
+        ),
+        ({"nx": 20, "padding": 0, "modes": 11}, r"2\*modes=22 <= nx \+ padding = 20"),
+        (
+            {"nx": 1000, "nt": 500, "padding": 12, "modes": 258},
+            r"modes <= \(nt \+ padding\)//2 \+ 1 = 257",
+        ),
+        (
+            {"nx": 40, "nt": 19, "padding": 0, "modes": 11},
+            r"modes <= \(nt \+ padding\)//2 \+ 1 = 10",
+        ),
     ],
 )
 def test_modes_too_large_raise(config, message):
@@ -379,7 +429,11 @@ def test_modes_too_large_raise(config, message):
 
 
 @pytest.mark.parametrize(
-    "config", [dict(nx=500, nt=500, padding=12, modes=256), dict(nx=40, nt=19, modes=10, padding=0)]
+    "config",
+    [
+        {"nx": 500, "nt": 500, "padding": 12, "modes": 256},
+        {"nx": 40, "nt": 19, "modes": 10, "padding": 0},
+    ],
 )
 def test_largest_modes_accepted(config):
     model = PINO("radar", n_sensors=2, layers=1, width=2, **config)
@@ -388,14 +442,18 @@ def test_largest_modes_accepted(config):
 
 def test_spectral_conv_rejects_grid_too_small():
     conv = SpectralConv2d(width=2, modes=5)
-    with pytest.raises(PINOError, match="2\\*modes=10 x-modes but the \\(padded\\) x axis has 9"):
+    with pytest.raises(
+        PINOError, match="2\\*modes=10 x-modes but the \\(padded\\) x axis has 9"
+    ):
         conv(torch.randn(1, 2, 9, 12))
     with pytest.raises(PINOError, match="exceeds the 4 t-frequencies"):
         conv(torch.randn(1, 2, 12, 7))
 
 
 def test_unknown_case_raises():
-    with pytest.raises(PINOError, match="case must be one of \\('buoy', 'radar'\\), got 'lidar'"):
+    with pytest.raises(
+        PINOError, match="case must be one of \\('buoy', 'radar'\\), got 'lidar'"
+    ):
         PINO("lidar", device="meta")
 
 

@@ -32,7 +32,9 @@ def require_int(owner: str, name: str, value: object, *, minimum: int) -> int:
         If ``value`` is not an integer (``bool`` counts as not an integer) or is below ``minimum``.
     """
     if isinstance(value, bool) or not isinstance(value, Integral):
-        raise PINOError(f"{owner} {name} must be an integer >= {minimum}, got {value!r}")
+        raise PINOError(
+            f"{owner} {name} must be an integer >= {minimum}, got {value!r}"
+        )
     if value < minimum:
         raise PINOError(f"{owner} {name} must be an integer >= {minimum}, got {value}")
     return int(value)

@@ -7,6 +7,7 @@ sparse axis, to ``width`` channels by ``P``, zero-padded at the end of both axes
 
 from __future__ import annotations
 
+import itertools
 from typing import Literal
 
 import torch
@@ -145,7 +146,10 @@ class PINO(nn.Module):
         )
         widths = (self.width, *PROJECTION_WIDTHS, 1)
         self.project = nn.Sequential(
-            *(nn.Linear(n_in, n_out, **factory) for n_in, n_out in zip(widths[:-1], widths[1:]))
+            *(
+                nn.Linear(n_in, n_out, **factory)
+                for n_in, n_out in itertools.pairwise(widths)
+            )
         )
         self._reset_linear_layers()  # the Fourier layers drew their own weights
 

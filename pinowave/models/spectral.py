@@ -41,7 +41,9 @@ class _TruncatedRFFT(torch.autograd.Function):
     def backward(ctx, grad: torch.Tensor) -> tuple[torch.Tensor, None]:  # type: ignore[override]
         length, n_modes = ctx.length, ctx.n_modes
         # irfft's 1/length normalisation and its doubling of the inner modes, both undone
-        scale = torch.full((n_modes,), 0.5 * length, dtype=grad.real.dtype, device=grad.device)
+        scale = torch.full(
+            (n_modes,), 0.5 * length, dtype=grad.real.dtype, device=grad.device
+        )
         scale[0] = length
         if length % 2 == 0 and n_modes == length // 2 + 1:
             scale[-1] = length
@@ -136,7 +138,9 @@ class SpectralConv2d(nn.Module):
                 f"t axis with {nt} points (nt//2 + 1)"
             )
 
-    def forward(self, latent: torch.Tensor, bias: torch.Tensor | None = None) -> torch.Tensor:
+    def forward(
+        self, latent: torch.Tensor, bias: torch.Tensor | None = None
+    ) -> torch.Tensor:
         """Apply the spectral convolution.
 
         Parameters
@@ -172,7 +176,9 @@ class SpectralConv2d(nn.Module):
         )
         blocks = [mixed_nonnegative, mixed_negative]
         if 2 * modes < nx:
-            blocks.insert(1, mixed_nonnegative.new_zeros(batch, width, nx - 2 * modes, modes))
+            blocks.insert(
+                1, mixed_nonnegative.new_zeros(batch, width, nx - 2 * modes, modes)
+            )
         spectrum = torch.cat(blocks, dim=-2)
         if bias is not None:
             # a constant c on every point has the unnormalised transform c * nx * nt at (0, 0)
