@@ -289,6 +289,7 @@ def test_truncated_rfft_value_and_gradient(length, n_modes):
         truncated_rfft(signal, n_modes), torch.fft.rfft(signal, dim=-1)[..., :n_modes]
     )
     assert torch.autograd.gradcheck(lambda s: truncated_rfft(s, n_modes), (signal,))
+    assert torch.autograd.gradgradcheck(lambda s: truncated_rfft(s, n_modes), (signal,))
 
 
 # --- the spectral layer against explicit DFT sums ---
@@ -474,3 +475,33 @@ def test_unknown_case_raises():
 def test_bad_sizes_raise(name, value):
     with pytest.raises(PINOError, match=f"PINO {name} must be an integer >= [01], got"):
         PINO("buoy", device="meta", **{name: value})
+
+
+# --- the benchmark script stays runnable (no timing is checked) ---
+
+
+def test_benchmark_script_runs_on_a_tiny_configuration(capsys):
+    import importlib.util
+
+    script = REPO_ROOT / "benchmarks" / "pino_step.py"
+    spec = importlib.util.spec_from_file_location("pino_step", script)
+    benchmark = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(benchmark)
+    argv = "--case radar --n-sensors 4 --layers 1 --modes 3 --width 2 --batch 2 --nx 16 --nt 12"
+    summary = benchmark.main(
+        [
+            *argv.split(),
+            "--padding",
+            "2",
+            "--repeats",
+            "1",
+            "--peer",
+            "none",
+            "--loss",
+            "mse",
+        ]
+    )
+    assert (
+        summary["pinowave_step_s"] > 0 and summary["pinowave_infer_ms_per_sample"] > 0
+    )
+    assert capsys.readouterr().out.splitlines()[-1].startswith("SUMMARY {")
