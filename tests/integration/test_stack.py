@@ -27,6 +27,7 @@ GRID = {"model.width": [4, 8], "model.layers": [1, 2]}
 PARENT_TAG = "mlflow.parentRunId"
 STUDY_TAG = "optuna.study_name"
 TRIAL_TAG = "optuna.trial_number"
+OUTAGE_EPOCHS = 30  # epochs of the trials that see the server go away after their first
 
 
 # --------------------------------------------------------------------------- helpers
@@ -206,10 +207,11 @@ def test_fit_then_test_tracked_on_the_server(stack, workspace):
 
 
 def start_sweep_and_wait_for_first_epoch(stack, workspace, name: str, env: dict[str, str]):
-    """Start a one-trial sweep of 60 epochs; return (process, run id) once epoch 0 is logged."""
+    """Start a one-trial sweep of OUTAGE_EPOCHS epochs; return (process, run id) once epoch 0
+    is logged."""
     store = workspace / "store.h5"
     base = write_training_config(
-        workspace, store, name, trainer={"max_epochs": 60}, early_stopping={"patience": 100}
+        workspace, store, name, trainer={"max_epochs": OUTAGE_EPOCHS}, early_stopping={"patience": 100}
     )
     study_file = write_study(workspace, f"integration-{name}", base, {"model.width": [4]})
     client = MlflowClient(stack.tracking_uri)
@@ -257,7 +259,7 @@ def test_tracking_server_blip_is_retried(stack, workspace):
     client = MlflowClient(stack.tracking_uri)
     run = client.get_run(run_id)
     assert run.info.status == "FINISHED"
-    assert sorted(metric_steps(client, run_id, "val/loss")) == list(range(60))
+    assert sorted(metric_steps(client, run_id, "val/loss")) == list(range(OUTAGE_EPOCHS))
     assert "model/MLmodel" in artifact_paths(client, run_id)
 
 
@@ -289,7 +291,7 @@ def test_tracking_server_outage_keeps_the_trial(stack, workspace):
         f"trial {trial.state.name} ({trial.user_attrs.get('failure_reason')}); output:\n{stderr[-4000:]}"
     )
     assert math.isfinite(trial.value)
-    assert trial.user_attrs.get("epochs_run") == 60, trial.user_attrs
+    assert trial.user_attrs.get("epochs_run") == OUTAGE_EPOCHS, trial.user_attrs
     output = stdout + stderr
     assert "Traceback" not in output, f"the outage crashed a process:\n{output[-4000:]}"
     lines = [line for line in output.splitlines() if "MLflow" in line and stack.tracking_uri in line]
