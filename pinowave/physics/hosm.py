@@ -191,6 +191,9 @@ DIVERGENCE_ENERGY_GROWTH = 10.0
 DEFAULT_STEPS_PER_SHORTEST_PERIOD = 20
 """Default time step: this many RK4 steps per period of the shortest resolved wave."""
 
+DIVERGENCE_CHECK_INTERVAL = 8
+"""Steps between two divergence checks (each check synchronises a GPU with the host)."""
+
 
 class SimulationDiverged(ValueError):
     """A HOSM run produced non-finite values or unbounded energy growth.
@@ -506,8 +509,16 @@ def simulate(
             returns the initial state.
         ramp_time: T_a [s] of the nonlinear ramp, 0 for none.
         truncation: ``"consistent"`` (default) or ``"full"``.
-        dt: Largest time step [s] (default ``default_time_step(nx, dx, depth)``).
+        dt: Largest time step [s] (default ``default_time_step`` of the largest kept
+            wavenumber: 0.11 s on the paper grid).
         on_step: Called with the simulated time [s] after each time step (progress).
+        max_wavenumber: Keep only the modes k <= max_wavenumber [rad/m] (default: all modes
+            below Nyquist). The others are removed from the initial condition and are never
+            excited, and the products are computed on a grid sized for the kept modes only.
+            HOSM practice for steep broadband seas, whose short waves riding on the long
+            ones make the series for W diverge: on the paper grid at steepness 0.13, 7 of 8
+            samples with Lp = 200 m diverge with all modes and none with 8 k_p
+            (docs/physics.md).
 
     Returns:
         ``(eta, phis)``, each ``(..., nx, len(t_out))``, dtype and device of ``eta0``. The
@@ -527,9 +538,11 @@ def simulate(
     initial_energy = operator.quadratic_energy(state)
     max_step = dt if dt is not None else default_time_step(float(operator.k[-1]), depth)
     propagators: dict[float, tuple] = {}
-    outputs = []
+    # (batch, 2, nx, nt), filled column by column: no second copy of the outputs.
+    fields = eta0.new_empty((state.shape[0], 2, nx, len(times)))
     time = 0.0
-    for target in times:
+    steps_taken = 0
+    for output_index, target in enumerate(times):
         interval = target - time
         n_steps = math.ceil(interval / max_step - 1e-9) if interval > 0 else 0
         if n_steps:
@@ -541,11 +554,12 @@ def simulate(
             for index in range(n_steps):
                 state = _lawson_rk4_step(operator, state, start + index * step, step, half, full, ramp_time)
                 time = start + (index + 1) * step if index + 1 < n_steps else target
-                _raise_if_diverged(operator, state, initial_energy, time)
+                steps_taken += 1
+                if steps_taken % DIVERGENCE_CHECK_INTERVAL == 0 or index + 1 == n_steps:
+                    _raise_if_diverged(operator, state, initial_energy, time)
                 if on_step is not None:
                     on_step(time)
-        outputs.append(operator.to_fields(state))
-    fields = torch.stack(outputs, dim=-1)  # (batch, 2, nx, nt)
+        fields[..., output_index] = operator.to_fields(state)
     eta = fields[:, 0].reshape(batch_shape + (nx, len(times)))
     phis = fields[:, 1].reshape(batch_shape + (nx, len(times)))
     return eta, phis
