@@ -114,6 +114,7 @@ def test_quickstart_config_fits_the_pino_padding():
         ({"sensors": {"buoy_positions": [-1.0]}}, "sensors.buoy_positions = -1.0: outside the saved window"),
         ({"sensors": {"n_buoys": 40}}, "sensors.n_buoys = 40: more buoys than points in the central region"),
         ({"sensors": {"radar": {"interval": 0.75}}}, "sensors.radar.interval = 0.75: not a multiple of the output step grid.dt_out = 0.5 s"),
+        ({"physics": {"max_wavenumber_factor": 0.5}}, "physics.max_wavenumber_factor = 0.5: must be a number > 1"),
         ({"physics": {"dt": 0.3}}, "grid.dt_out = 0.5: not a multiple of the HOSM step physics.dt = 0.3 s"),
         ({"grid": {"saved_points": 65}}, "grid.saved_points = 65: more than grid.n_points = 64"),
         ({"split": {"train": 0.7}}, "split = .*: fractions sum to 1.1, not 1"),

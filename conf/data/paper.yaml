@@ -23,7 +23,8 @@ physics:
   truncation: consistent  # West et al. (1987), as HOS-ocean
   relaxation_periods: 20.0
   ramp_periods: 5.0       # Dommermuth ramp time constant T_a in Tp (our choice: "a few Tp")
-  dt: null                # HOSM's own time step
+  dt: null                # HOSM's default step (1/20 of the shortest kept wave's period)
+  max_wavenumber_factor: 8.0   # low-pass k <= 8 k_p (our choice): stable steep seas, faster
 sensors:
   n_buoys: 5              # indices 125, 187, 249, 311, 374 (x = 488.3 ... 1460.9 m)
   buoy_positions: null

@@ -20,6 +20,8 @@ physics:
   truncation: consistent
   relaxation_periods: 20.0
   ramp_periods: 5.0
+  max_wavenumber_factor: 8.0
+  dt: 0.2                 # coarser than the default (omega_max dt = 0.4 instead of 0.31): quick, SSP error ~1e-3
 sensors:
   n_buoys: 5
   radar:

@@ -107,8 +107,14 @@ class PhysicsConfig:
         relaxation_periods: Simulated time before recording, in peak periods Tp.
         ramp_periods: Time constant T_a of the Dommermuth (2000) ramp of the nonlinear terms,
             in peak periods (the ramp is complete after about 1.5 T_a).
-        dt: Internal HOSM time step [s], or None for the solver's own (adaptive) choice;
-            ``grid.dt_out`` must be a multiple of it.
+        dt: Largest internal HOSM time step [s], or None for the solver's default (1/20 of
+            the period of the shortest kept wave); the solver shortens it to divide
+            ``grid.dt_out``, so a given value must divide ``grid.dt_out``.
+        max_wavenumber_factor: Low-pass cutoff of the simulation, k <= factor * k_p (None:
+            every mode of the grid). Without it, steep seas on the paper grid diverge often
+            (epsilon = 0.13, Lp = 200 m: 13 of 16 samples); 8 k_p keeps the bound harmonics
+            up to order 4 and most of the spectrum's tail, and makes steps larger and FFTs
+            smaller. It changes the fields (docs/generate.md), so it is part of the config.
     """
 
     order: int = 4
@@ -116,6 +122,7 @@ class PhysicsConfig:
     relaxation_periods: float = 20.0
     ramp_periods: float = 5.0
     dt: float | None = None
+    max_wavenumber_factor: float | None = 8.0
 
 
 @dataclass(frozen=True)
@@ -327,6 +334,9 @@ class GenerationConfig:
             fail("physics.truncation", physics.truncation, f"expected one of {', '.join(TRUNCATIONS)}")
         _non_negative(fail, "physics.relaxation_periods", physics.relaxation_periods)
         _non_negative(fail, "physics.ramp_periods", physics.ramp_periods)
+        if physics.max_wavenumber_factor is not None:
+            if not _is_number(physics.max_wavenumber_factor) or not physics.max_wavenumber_factor > 1.0:
+                fail("physics.max_wavenumber_factor", physics.max_wavenumber_factor, "must be a number > 1 (the cutoff must keep the peak) or null")
         if physics.dt is not None:
             _positive(fail, "physics.dt", physics.dt)
             if not _is_multiple(grid.dt_out, physics.dt):

@@ -27,9 +27,11 @@ import argparse
 import math
 import multiprocessing
 import os
+import queue
 import signal
 import sys
 import time
+import traceback
 from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -285,6 +287,7 @@ def simulate_samples(
         device=device,
     )
     tp = peak_period(lp, config.depth)
+    cutoff = config.physics.max_wavenumber_factor
     relaxation = config.physics.relaxation_periods * tp
     t_out = relaxation + grid.dt_out * torch.arange(grid.n_steps_out, dtype=torch.float64)
     eta, phis = simulate(
@@ -298,6 +301,7 @@ def simulate_samples(
         truncation=config.physics.truncation,
         dt=config.physics.dt,
         on_step=None if on_progress is None else lambda t: on_progress(t / float(t_out[-1])),
+        max_wavenumber=None if cutoff is None else cutoff * 2 * math.pi / lp,
     )
     finite = torch.isfinite(eta).flatten(1).all(dim=1) & torch.isfinite(phis).flatten(1).all(dim=1)
     if not bool(finite.all()):
@@ -373,14 +377,67 @@ def _run_batch(
     return _BatchResult([], None, dropped)
 
 
-def _init_worker(threads: int) -> None:
+class WorkerError(RuntimeError):
+    """A worker process of a parallel generation failed or died."""
+
+
+def _worker_main(tasks: multiprocessing.Queue, results: multiprocessing.Queue) -> None:
+    """Loop of a worker process: simulate the batches it is given until it gets None."""
     # Ctrl-C reaches the whole process group: only the parent handles it (and terminates us).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    torch.set_num_threads(threads)
+    torch.set_num_threads(1)
+    while (job := tasks.get()) is not None:
+        config, batch = job
+        try:
+            results.put((_run_batch(config, batch), None))
+        except BaseException:
+            results.put((None, traceback.format_exc()))
+            return
 
 
-def _run_batch_in_worker(job: tuple[GenerationConfig, list[PlannedSample]]) -> _BatchResult:
-    return _run_batch(*job)
+def _run_in_workers(config: GenerationConfig, jobs: list[list[PlannedSample]], workers: int, save: Callable[[_BatchResult], None]) -> None:
+    """Simulate ``jobs`` in ``workers`` spawned processes; ``save`` each result as it arrives.
+
+    Results arrive in any order: every sample has its own place in the file. A worker that
+    dies (killed, or a script that starts a generation at import time without an
+    ``if __name__ == "__main__":`` guard) is an error, not a hang.
+    """
+    context = multiprocessing.get_context("spawn")
+    tasks, results = context.Queue(), context.Queue()
+    processes = [context.Process(target=_worker_main, args=(tasks, results), daemon=True) for _ in range(min(workers, len(jobs)))]
+    for process in processes:
+        process.start()
+    for job in jobs:
+        tasks.put((config, job))
+    for _ in processes:
+        tasks.put(None)
+    try:
+        for _ in jobs:
+            while True:
+                try:
+                    result, failure = results.get(timeout=1.0)
+                    break
+                except queue.Empty:
+                    died = [p.exitcode for p in processes if p.exitcode not in (None, 0)]
+                    if not died and not all(p.exitcode is not None for p in processes):
+                        continue
+                try:  # a result may still be in the pipe of a worker that has just exited
+                    result, failure = results.get(timeout=5.0)
+                    break
+                except queue.Empty:
+                    raise WorkerError(
+                        f"a generation worker process exited (code {died[0] if died else 0}) before finishing its "
+                        "batch; a script calling generate_dataset(workers > 1) needs an if __name__ == '__main__': guard"
+                    ) from None
+            if failure is not None:
+                raise WorkerError(f"a generation worker failed:\n{failure}")
+            save(result)
+    finally:
+        for process in processes:
+            if process.is_alive():
+                process.terminate()
+        for process in processes:
+            process.join()
 
 
 def load_config(config: GenerationConfig | str | os.PathLike[str]) -> GenerationConfig:
@@ -480,17 +537,7 @@ def generate_dataset(
 
                     save(_run_batch(config, job, show if progress else None))
             elif jobs:
-                context = multiprocessing.get_context("spawn")
-                pool = context.Pool(min(workers, len(jobs)), initializer=_init_worker, initargs=(1,))
-                try:
-                    for result in pool.imap(_run_batch_in_worker, [(config, job) for job in jobs]):
-                        save(result)
-                    pool.close()
-                except BaseException:
-                    pool.terminate()
-                    raise
-                finally:
-                    pool.join()
+                _run_in_workers(config, jobs, workers, save)
         # this run's drops and those of an interrupted earlier run, in design order
         dropped = [(samples[d.index], d.reason) for d in writer.dropped]
         n_written = writer.n_written
@@ -594,6 +641,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 __all__ = [
     "CONFIG_DIR",
+    "WorkerError",
     "GenerationReport",
     "PlannedSample",
     "generate_dataset",
