@@ -1,6 +1,7 @@
-"""What one trial does: train a PINO with the trial's overrides and return the objective.
+"""The contract between the worker loop and an objective: what a trial returns or raises.
 
-:func:`train_trial` is the objective of every ``pinowave sweep``: it calls
+An objective is ``objective(trial, context) -> TrialResult``. The objective of every
+``pinowave sweep``, :func:`pinowave.tuning.training.train_trial`, calls
 :func:`pinowave.training.runner.fit_from_config` with the study's fixed overrides plus the
 trial's parameters, a pruning callback and a divergence guard, and turns what can go wrong into
 a :class:`TrialFailure` with a kind and a one-line reason:
