@@ -133,7 +133,7 @@ def test_a_trial_returns_the_best_epoch_results(trial_context, monkeypatch):
     [
         (PINOError("PINO modes=256 does not fit x"), "config"),
         (
-            torch.OutOfMemoryError("CUDA out of memory. Tried to allocate 20.00 GiB"),
+            torch.cuda.OutOfMemoryError("CUDA out of memory. Tried to allocate 20.00 GiB"),
             "out_of_memory",
         ),
         (

@@ -174,7 +174,7 @@ def train_trial(trial: optuna.Trial, context: TrialContext) -> TrialResult:
         failure = TrialFailure("config", one_line(error))
     except (StoreError, DataConfigError) as error:
         raise StudyCannotRun(one_line(error)) from None
-    except (torch.OutOfMemoryError, MemoryError) as error:
+    except (torch.cuda.OutOfMemoryError, MemoryError) as error:  # CUDA: any torch >= 1.13
         failure = TrialFailure("out_of_memory", one_line(error) or "out of memory")
     except RuntimeError as error:
         if not _is_out_of_memory(error):
