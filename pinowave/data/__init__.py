@@ -4,6 +4,7 @@
 ``pinowave.data.datamodule`` and is imported from there.
 """
 
+from pinowave.data.config import ConfigError, GenerationConfig
 from pinowave.data.store import (
     CASE_FIELDS,
     FIELD_NAMES,
@@ -19,7 +20,9 @@ from pinowave.data.store import (
 
 __all__ = [
     "CASE_FIELDS",
+    "ConfigError",
     "FIELD_NAMES",
+    "GenerationConfig",
     "SPLIT_CODES",
     "Grid",
     "RadarSettings",

@@ -290,6 +290,7 @@ def simulate_samples(
     cutoff = config.physics.max_wavenumber_factor
     relaxation = config.physics.relaxation_periods * tp
     t_out = relaxation + grid.dt_out * torch.arange(grid.n_steps_out, dtype=torch.float64)
+    end_time = float(t_out[-1])
     eta, phis = simulate(
         eta0,
         phis0,
@@ -300,7 +301,7 @@ def simulate_samples(
         ramp_time=config.physics.ramp_periods * tp,
         truncation=config.physics.truncation,
         dt=config.physics.dt,
-        on_step=None if on_progress is None else lambda t: on_progress(t / float(t_out[-1])),
+        on_step=None if on_progress is None else lambda t: on_progress(t / end_time),
         max_wavenumber=None if cutoff is None else cutoff * 2 * math.pi / lp,
     )
     finite = torch.isfinite(eta).flatten(1).all(dim=1) & torch.isfinite(phis).flatten(1).all(dim=1)
