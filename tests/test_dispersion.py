@@ -24,7 +24,9 @@ def test_deep_water_and_shallow_water_limits():
 def test_float_in_float_out_matches_tensor():
     value = angular_frequency(2 * math.pi / 150, 500.0)
     assert isinstance(value, float)
-    assert value == pytest.approx(angular_frequency(torch.tensor(2 * math.pi / 150, dtype=torch.float64), 500.0).item(), rel=1e-15)
+    assert value == pytest.approx(
+        angular_frequency(torch.tensor(2 * math.pi / 150, dtype=torch.float64), 500.0).item(), rel=1e-15
+    )
     k = wavenumber(value, 500.0)
     assert isinstance(k, float)
     assert k == pytest.approx(2 * math.pi / 150, rel=1e-14)

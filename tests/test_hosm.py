@@ -1,5 +1,6 @@
 """HOSM: vertical velocity series (paper Eqs. 4-7) and the Zakharov time integration."""
 
+import itertools
 import math
 
 import numpy as np
@@ -80,7 +81,7 @@ def test_series_converges_to_the_exact_surface_velocity(depth):
         w = vertical_velocity(eta, phis, dx=LENGTH / n, depth=depth, order=order)
         errors.append(((w - exact).norm() / exact.norm()).item())
     # Each order gains at least a factor ~ 1/(k eta) / 2 ~ 5 until rounding.
-    for lower, higher in zip(errors[:-1], errors[1:]):
+    for lower, higher in itertools.pairwise(errors):
         assert higher < lower / 5 or higher < 1e-12
     assert errors[0] > 1e-2 and errors[-1] < 1e-6
 
@@ -168,13 +169,23 @@ def test_rhs_equals_the_zakharov_equations_evaluated_without_aliasing(order, tru
     else:
         # Every retained term is of order <= M in the steepness (West et al. 1987).
         def products(max_order):
-            return sum((w[i] * w[j] for i in range(order) for j in range(order) if i + j + 2 <= max_order), torch.zeros_like(eta_f))
+            return sum(
+                (w[i] * w[j] for i in range(order) for j in range(order) if i + j + 2 <= max_order),
+                torch.zeros_like(eta_f),
+            )
 
         quadratic = 1.0 if order >= 2 else 0.0
         w_low = sum(w[: order - 2], torch.zeros_like(eta_f))
         eta_t = -quadratic * eta_x * phis_x + w_total + eta_x**2 * w_low
-        phis_t = -GRAVITY * eta_f - quadratic * 0.5 * phis_x**2 + 0.5 * products(order) + 0.5 * eta_x**2 * products(order - 2)
-    result_eta_t, result_phis_t = zakharov_rhs(eta, phis, dx=length / nx, depth=depth, order=order, truncation=truncation)
+        phis_t = (
+            -GRAVITY * eta_f
+            - quadratic * 0.5 * phis_x**2
+            + 0.5 * products(order)
+            + 0.5 * eta_x**2 * products(order - 2)
+        )
+    result_eta_t, result_phis_t = zakharov_rhs(
+        eta, phis, dx=length / nx, depth=depth, order=order, truncation=truncation
+    )
     for result, expected in ((result_eta_t, _downsample(eta_t, nx)), (result_phis_t, _downsample(phis_t, nx))):
         torch.testing.assert_close(result, expected, rtol=0, atol=1e-13 * expected.abs().max().item())
 
@@ -199,7 +210,7 @@ def test_linear_wave_travels_at_the_linear_phase_speed(depth):
     x, k, omega, eta0, phis0 = _single_mode(nx, length, depth, amplitude=0.01)
     period = 2 * math.pi / omega
     t_out = [0.0, 2.5 * period, 10.3 * period]
-    eta, phis = simulate(eta0, phis0, dx=length / nx, depth=depth, order=1, t_out=t_out)
+    eta, _phis = simulate(eta0, phis0, dx=length / nx, depth=depth, order=1, t_out=t_out)
     # Order 1 is linear theory, integrated exactly: a cos(k x - omega t) at any time.
     for index, t in enumerate(t_out):
         torch.testing.assert_close(eta[:, index], 0.01 * torch.cos(k * x - omega * t), rtol=0, atol=1e-14)
@@ -230,7 +241,14 @@ def _steady_deep_water_wave(wavelength, wave_height, n_modes=24):
     points = np.arange(n_modes + 1) * (wavelength / 2) / n_modes
     j = np.arange(1, n_modes + 1)
     speed0 = np.sqrt(GRAVITY / k)
-    guess = np.concatenate([wave_height / 2 * np.cos(k * points), [wave_height / 2 * speed0], np.zeros(n_modes - 1), [speed0, 0.0, 0.5 * speed0**2]])
+    guess = np.concatenate(
+        [
+            wave_height / 2 * np.cos(k * points),
+            [wave_height / 2 * speed0],
+            np.zeros(n_modes - 1),
+            [speed0, 0.0, 0.5 * speed0**2],
+        ]
+    )
 
     def residual(unknowns):
         eta = unknowns[: n_modes + 1]
@@ -242,7 +260,9 @@ def _steady_deep_water_wave(wavelength, wave_height, n_modes=24):
         u = -speed + (growth * cos) @ (j * k * b)
         w = (growth * sin) @ (j * k * b)
         mean_level = (eta[0] / 2 + eta[1:-1].sum() + eta[-1] / 2) / n_modes
-        return np.concatenate([psi + flux, 0.5 * (u**2 + w**2) + GRAVITY * eta - head, [mean_level, eta[0] - eta[-1] - wave_height]])
+        return np.concatenate(
+            [psi + flux, 0.5 * (u**2 + w**2) + GRAVITY * eta - head, [mean_level, eta[0] - eta[-1] - wave_height]]
+        )
 
     solution = scipy.optimize.fsolve(residual, guess, xtol=1e-13)
     assert np.abs(residual(solution)).max() < 1e-10
@@ -251,7 +271,9 @@ def _steady_deep_water_wave(wavelength, wave_height, n_modes=24):
     weights = np.ones(n_modes + 1)
     weights[[0, -1]] = 0.5
     m = np.arange(n_modes + 1)
-    coefficients = np.array([2 / n_modes * np.sum(weights * eta_points * np.cos(jj * np.pi * m / n_modes)) for jj in range(n_modes + 1)])
+    coefficients = np.array(
+        [2 / n_modes * np.sum(weights * eta_points * np.cos(jj * np.pi * m / n_modes)) for jj in range(n_modes + 1)]
+    )
     coefficients[[0, -1]] /= 2
     return k, solution[2 * n_modes + 1], coefficients, solution[n_modes + 1 : 2 * n_modes + 1]
 
@@ -268,7 +290,7 @@ def stokes_wave():
     x = np.arange(STOKES_NX) * STOKES_WAVELENGTH / STOKES_NX
     eta = sum(c * np.cos(jj * k * x) for jj, c in enumerate(coefficients))
     phis = sum(bj * np.exp(jj * k * eta) * np.sin(jj * k * x) for jj, bj in enumerate(b, start=1))
-    return dict(k=k, speed=speed, ka=k * coefficients[1], eta=torch.tensor(eta), phis=torch.tensor(phis))
+    return {"k": k, "speed": speed, "ka": k * coefficients[1], "eta": torch.tensor(eta), "phis": torch.tensor(phis)}
 
 
 def _translated(field, distance, length):
@@ -285,8 +307,14 @@ def _ssp(a, b):
 def _simulate_stokes(wave, periods, *, order=4, steps_per_period=25, truncation="consistent", dtype=torch.float64):
     period = STOKES_WAVELENGTH / wave["speed"]
     eta, _ = simulate(
-        wave["eta"].to(dtype), wave["phis"].to(dtype), dx=STOKES_WAVELENGTH / STOKES_NX, depth=math.inf,
-        order=order, t_out=[periods * period], dt=period / steps_per_period, truncation=truncation,
+        wave["eta"].to(dtype),
+        wave["phis"].to(dtype),
+        dx=STOKES_WAVELENGTH / STOKES_NX,
+        depth=math.inf,
+        order=order,
+        t_out=[periods * period],
+        dt=period / steps_per_period,
+        truncation=truncation,
     )
     return eta[:, -1].double(), _translated(wave["eta"], wave["speed"] * periods * period, STOKES_WAVELENGTH)
 
@@ -303,17 +331,22 @@ def test_stokes_wave_keeps_its_shape_and_nonlinear_speed(stokes_wave):
 
 
 def test_error_falls_with_the_hosm_order(stokes_wave):
-    errors = [_ssp(*_simulate_stokes(stokes_wave, periods=5, order=order, steps_per_period=40)) for order in range(1, 6)]
+    errors = [
+        _ssp(*_simulate_stokes(stokes_wave, periods=5, order=order, steps_per_period=40)) for order in range(1, 6)
+    ]
     print("Stokes ka=0.1, 5 periods, SSP for M = 1..5:", ", ".join(f"{e:.1e}" for e in errors))
     # Odd orders add the phase-speed corrections, so the big gains are at M = 3 and 5.
-    assert all(higher < lower for lower, higher in zip(errors[:-1], errors[1:]))
+    assert all(higher < lower for lower, higher in itertools.pairwise(errors))
     assert errors[2] < errors[0] / 100 and errors[4] < errors[2] / 30
 
 
 def test_error_falls_at_fourth_order_with_the_time_step(stokes_wave):
     reference, _ = _simulate_stokes(stokes_wave, periods=5, steps_per_period=128)
-    errors = [(_simulate_stokes(stokes_wave, periods=5, steps_per_period=n)[0] - reference).abs().max().item() for n in (8, 16, 32)]
-    observed_orders = [math.log2(coarse / fine) for coarse, fine in zip(errors[:-1], errors[1:])]
+    errors = [
+        (_simulate_stokes(stokes_wave, periods=5, steps_per_period=n)[0] - reference).abs().max().item()
+        for n in (8, 16, 32)
+    ]
+    observed_orders = [math.log2(coarse / fine) for coarse, fine in itertools.pairwise(errors)]
     print("time-step errors [m]:", errors, "observed orders:", observed_orders)
     assert all(3.6 < p < 4.4 for p in observed_orders)
 
@@ -361,7 +394,7 @@ PEAK_WAVENUMBER = 2 * math.pi / 150.0
 def test_energy_is_conserved_in_a_steep_irregular_sea_40_s():
     largest, _ = _energy_deviation(40.0, max_wavenumber=8 * PEAK_WAVENUMBER)
     print(f"irregular sea eps=0.13, k <= 8 k_p, 40 s: max |dE/E| = {largest:.1e}")
-    assert largest < 5e-4
+    assert largest < 1e-4
 
 
 @pytest.mark.slow
@@ -405,7 +438,7 @@ def test_batch_of_three_equals_three_single_runs():
 
 def test_leading_dimensions_are_kept():
     eta0, phis0 = linear_sea_state([100.0] * 6, 0.05, nx=64, dx=8.0, depth=60.0, seed=list(range(6)))
-    eta, phis = simulate(eta0.reshape(2, 3, 64), phis0.reshape(2, 3, 64), dx=8.0, depth=60.0, t_out=[1.0, 2.0])
+    eta, _phis = simulate(eta0.reshape(2, 3, 64), phis0.reshape(2, 3, 64), dx=8.0, depth=60.0, t_out=[1.0, 2.0])
     assert eta.shape == (2, 3, 64, 2)
     flat, _ = simulate(eta0, phis0, dx=8.0, depth=60.0, t_out=[1.0, 2.0])
     torch.testing.assert_close(eta.reshape(6, 64, 2), flat, rtol=0, atol=1e-13)
@@ -465,13 +498,13 @@ def test_wavenumber_cutoff_equals_a_coarser_grid():
 @pytest.mark.parametrize(
     "kwargs, message",
     [
-        (dict(t_out=[1.0, 0.5]), "increase strictly"),
-        (dict(t_out=[-1.0]), "start at t >= 0"),
-        (dict(t_out=[]), "non-empty"),
-        (dict(t_out=[1.0], truncation="partial"), "truncation must be one of"),
-        (dict(t_out=[1.0], ramp_time=-2.0), "ramp_time must be"),
-        (dict(t_out=[1.0], dt=0.0), "dt must be a positive"),
-        (dict(t_out=[1.0], max_wavenumber=-1.0), "max_wavenumber must be"),
+        ({"t_out": [1.0, 0.5]}, "increase strictly"),
+        ({"t_out": [-1.0]}, "start at t >= 0"),
+        ({"t_out": []}, "non-empty"),
+        ({"t_out": [1.0], "truncation": "partial"}, "truncation must be one of"),
+        ({"t_out": [1.0], "ramp_time": -2.0}, "ramp_time must be"),
+        ({"t_out": [1.0], "dt": 0.0}, "dt must be a positive"),
+        ({"t_out": [1.0], "max_wavenumber": -1.0}, "max_wavenumber must be"),
     ],
 )
 def test_simulate_rejects_bad_arguments(kwargs, message):

@@ -2,13 +2,13 @@
 
 import math
 
-import numpy as np
 import pytest
 import scipy.integrate
 import torch
 
 from pinowave.physics.constants import GRAVITY, PhysicsInputError
 from pinowave.physics.dispersion import angular_frequency
+from pinowave.physics.hosm import vertical_velocity
 from pinowave.physics.spectral import spectral_derivative
 from pinowave.physics.spectrum import (
     jonswap_tma,
@@ -18,7 +18,6 @@ from pinowave.physics.spectrum import (
     significant_wave_height,
     tma_depth_factor,
 )
-from pinowave.physics.hosm import vertical_velocity
 
 NX, DX, DEPTH = 512, 2000.0 / 512, 500.0
 
@@ -92,7 +91,11 @@ def test_generated_sea_has_the_requested_hs_and_steepness(depth):
     eta, phis = linear_sea_state(wavelengths, steepness, nx=NX, dx=DX, depth=depth, seed=[0, 1, 2])
     assert eta.shape == phis.shape == (3, NX) and eta.dtype == torch.float64
     hs = significant_wave_height(eta)
-    expected_hs = 2 * torch.tensor(steepness, dtype=torch.float64) / peak_wavenumber(torch.tensor(wavelengths, dtype=torch.float64))
+    expected_hs = (
+        2
+        * torch.tensor(steepness, dtype=torch.float64)
+        / peak_wavenumber(torch.tensor(wavelengths, dtype=torch.float64))
+    )
     torch.testing.assert_close(hs, expected_hs, rtol=1e-12, atol=0)
     epsilon = peak_wavenumber(torch.tensor(wavelengths, dtype=torch.float64)) * hs / 2
     torch.testing.assert_close(epsilon, torch.tensor(steepness, dtype=torch.float64), rtol=1e-12, atol=0)
@@ -130,7 +133,9 @@ def test_potential_satisfies_linear_free_surface_conditions(depth):
 
 def test_phases_are_deterministic_and_independent_of_the_batch():
     single, single_phis = linear_sea_state(160.0, 0.08, nx=NX, dx=DX, depth=DEPTH, seed=42)
-    batch, batch_phis = linear_sea_state([110.0, 160.0, 160.0], [0.03, 0.08, 0.08], nx=NX, dx=DX, depth=DEPTH, seed=[3, 42, 43])
+    batch, batch_phis = linear_sea_state(
+        [110.0, 160.0, 160.0], [0.03, 0.08, 0.08], nx=NX, dx=DX, depth=DEPTH, seed=[3, 42, 43]
+    )
     again, _ = linear_sea_state(160.0, 0.08, nx=NX, dx=DX, depth=DEPTH, seed=42)
     assert torch.equal(single, again)
     torch.testing.assert_close(batch[1], single, rtol=0, atol=1e-15)

@@ -20,9 +20,7 @@ def _check_depth_and_gravity(caller: str, depth: float, g: float) -> None:
         raise PhysicsInputError(f"{caller}: g must be a positive finite float, got {g!r}")
 
 
-def angular_frequency(
-    k: torch.Tensor | float, depth: float, g: float = GRAVITY
-) -> torch.Tensor | float:
+def angular_frequency(k: torch.Tensor | float, depth: float, g: float = GRAVITY) -> torch.Tensor | float:
     """Angular frequency of a linear gravity wave, omega = sqrt(g |k| tanh(|k| d)).
 
     Args:
@@ -47,9 +45,7 @@ def angular_frequency(
     return torch.sqrt(g * k_abs * torch.tanh(k_abs * depth))
 
 
-def wavenumber(
-    omega: torch.Tensor | float, depth: float, g: float = GRAVITY
-) -> torch.Tensor | float:
+def wavenumber(omega: torch.Tensor | float, depth: float, g: float = GRAVITY) -> torch.Tensor | float:
     """Wavenumber of a linear gravity wave of angular frequency omega (inverse dispersion).
 
     Deep water is explicit, k = omega^2 / g. In finite depth the dimensionless problem

@@ -5,6 +5,7 @@ quantities (eta, Phi^s) through the perturbation series of Dommermuth & Yue (198
 West et al. (1987), paper Eqs. (4)-(7). Fields are periodic along x.
 """
 
+import itertools
 import math
 from collections.abc import Callable
 
@@ -64,6 +65,21 @@ def vertical_derivative_factors(k: torch.Tensor, depth: float, max_derivative: i
     return torch.stack(rows)
 
 
+def _interleaved(multipliers: torch.Tensor) -> torch.Tensor:
+    """Real Fourier multipliers ``(..., n_k)`` repeated as ``(..., n_k, 2)`` for ``view_as_real``.
+
+    A real multiplier scales the real and imaginary parts alike; applied to the real view of
+    a spectrum with this contiguous layout it is one real product, several times faster
+    than the complex product that torch makes of complex x real.
+    """
+    return multipliers.unsqueeze(-1).expand(multipliers.shape + (2,)).contiguous()
+
+
+def _scale_spectrum(spectrum: torch.Tensor, multipliers: torch.Tensor) -> torch.Tensor:
+    """Complex spectrum ``(..., n_k)`` times real interleaved multipliers ``(L, n_k, 2)`` -> ``(..., L, n_k)``."""
+    return torch.view_as_complex(torch.view_as_real(spectrum).unsqueeze(-3) * multipliers)
+
+
 def _vertical_velocity_orders_last_axis(
     eta: torch.Tensor,
     first_derivatives: torch.Tensor,
@@ -77,8 +93,8 @@ def _vertical_velocity_orders_last_axis(
         eta: Elevation on the grid, ``(..., n)``.
         first_derivatives: d^l Phi^(1) / dz^l at z = 0 for l = 1 .. M on the same grid,
             ``(..., M, n)`` (the caller may compute them in one FFT with other fields).
-        factors: ``vertical_derivative_factors`` with at least ``order`` derivatives on the
-            grid's rfft modes, ``(>= order + 1, n // 2 + 1)``.
+        factors: ``_interleaved(vertical_derivative_factors(...))`` with at least ``order``
+            derivatives on the grid's rfft modes, ``(>= order + 1, n // 2 + 1, 2)``.
         n: Number of grid points.
         order: M.
 
@@ -117,9 +133,9 @@ def _vertical_velocity_orders_last_axis(
         if source < order:
             next_hat = torch.fft.rfft(sums[source + 1], dim=-1, norm="forward")
             derivatives = torch.fft.irfft(
-                -factors[1:n_derivatives] * next_hat.unsqueeze(-2), n=n, dim=-1, norm="forward"
+                _scale_spectrum(next_hat, -factors[1:n_derivatives]), n=n, dim=-1, norm="forward"
             )
-    return [w for w in w_orders[1:]]
+    return w_orders[1:]
 
 
 def vertical_velocity(
@@ -164,9 +180,9 @@ def vertical_velocity(
     phis_last = phis.movedim(dim, -1)
     n = eta_last.shape[-1]
     k = wavenumbers(n, dx, dtype=eta.dtype, device=eta.device)
-    factors = vertical_derivative_factors(k, depth, order)
+    factors = _interleaved(vertical_derivative_factors(k, depth, order))
     phis_hat = torch.fft.rfft(phis_last, dim=-1, norm="forward")
-    first_derivatives = torch.fft.irfft(factors[1:] * phis_hat.unsqueeze(-2), n=n, dim=-1, norm="forward")
+    first_derivatives = torch.fft.irfft(_scale_spectrum(phis_hat, factors[1:]), n=n, dim=-1, norm="forward")
     orders = _vertical_velocity_orders_last_axis(eta_last, first_derivatives, factors, n, order)
     orders = [w.movedim(-1, dim) for w in orders]
     if return_orders:
@@ -214,8 +230,8 @@ class SimulationDiverged(ValueError):
 
 
 def _fft_friendly_size(minimum: int) -> int:
-    """Smallest n >= minimum whose prime factors are 2, 3 and 5 (fast FFT lengths)."""
-    n = minimum
+    """Smallest even n >= minimum whose prime factors are 2, 3 and 5 (fast FFT lengths)."""
+    n = minimum + minimum % 2
     while True:
         rest = n
         for prime in (2, 3, 5):
@@ -223,16 +239,18 @@ def _fft_friendly_size(minimum: int) -> int:
                 rest //= prime
         if rest == 1:
             return n
-        n += 1
+        n += 2
 
 
 class _ZakharovSpectralOperator:
     """Precomputed Fourier operators of the Zakharov equations on one grid.
 
-    The state is the pair of rfft coefficients (``norm="forward"``) of eta and Phi^s on the
-    resolved modes j = 0 .. ceil(nx / 2) - 1 (the Nyquist mode of even grids is not kept: it
-    has no well-defined derivative), stacked as a complex tensor ``(..., 2, n_modes)``; with
-    ``max_wavenumber`` only the modes k <= max_wavenumber are kept (a sharp low-pass filter).
+    The state holds the rfft coefficients (``norm="forward"``) of eta and Phi^s on the kept
+    modes j = 0 .. n_modes - 1 as a real tensor ``(..., 2, n_modes, 2)`` (field, mode, real
+    and imaginary part: ``torch.view_as_real`` of the complex coefficients), so that the
+    time stepping is all real arithmetic. Without ``max_wavenumber`` the kept modes are all
+    those below Nyquist (the Nyquist mode of even grids has no well-defined derivative);
+    with it, only k <= max_wavenumber (a sharp low-pass filter).
     Nonlinear products are evaluated on a grid of ``n_pad >= (P + 1) n_modes`` points
     (``(P + 1) nx / 2`` without filter), P the largest number of factors in a product
     (Orszag's 3/2 rule generalised), so every kept mode is free of aliasing.
@@ -264,32 +282,37 @@ class _ZakharovSpectralOperator:
         factors_in_products = order if truncation == "consistent" else 2 * order + 2
         self.n_pad = _fft_friendly_size(max(2 * self.n_modes, (factors_in_products + 1) * self.n_modes))
         k_pad = wavenumbers(self.n_pad, length / self.n_pad, dtype=dtype, device=device)
-        self.vertical_factors = vertical_derivative_factors(k_pad, depth, order)
-        k = k_pad[: self.n_modes]
-        self.k = k
-        self.ik = 1j * k
-        self.omega = torch.sqrt(GRAVITY * self.vertical_factors[1, : self.n_modes])
-        # Rows of the first inverse FFT: eta, eta_x from eta_hat; Phi^s_x, d^l Phi / dz^l from phi_hat.
-        self.eta_multipliers = torch.stack((torch.ones_like(self.ik), self.ik))
-        self.phi_multipliers = torch.cat((self.ik.unsqueeze(0), self.vertical_factors[1:, : self.n_modes].to(self.ik.dtype)))
-        self.half_for_phi = torch.tensor([[1.0], [0.5]], dtype=dtype, device=device)
+        factors = vertical_derivative_factors(k_pad, depth, order)
+        self.vertical_factors = _interleaved(factors)
+        self.k = k_pad[: self.n_modes]
+        self.omega = torch.sqrt(GRAVITY * factors[1, : self.n_modes])
+        self.ik = (1j * self.k).to(torch.complex64 if dtype == torch.float32 else torch.complex128)
+        # d^l / dz^l of Phi^(1) for l = 1 .. M on the kept modes (the first inverse FFT).
+        self.first_vertical_factors = self.vertical_factors[1:, : self.n_modes].contiguous()
+        # Linear part eta_t = (omega^2 / g) phi for linear_rhs.
+        self.linear_factor = _interleaved(self.omega.square() / GRAVITY)
+        # Output scaling of (N_eta, 2 N_phi) -> (N_eta, N_phi), per field row.
+        self.half_for_phi = torch.tensor([1.0, 0.5], dtype=dtype, device=device).reshape(2, 1, 1)
+        weights = torch.full_like(self.k, 2.0)  # each kept mode j > 0 stands for j and -j
+        weights[0] = 1.0
+        self.energy_weights = 0.5 * weights
         self.is_linear = order == 1 and truncation == "consistent"
+        self._spectra_buffers: dict[tuple, torch.Tensor] = {}
 
     def to_state(self, eta: torch.Tensor, phis: torch.Tensor) -> torch.Tensor:
-        """Physical ``(..., nx)`` fields -> state ``(..., 2, n_modes)``."""
-        return torch.fft.rfft(torch.stack((eta, phis), dim=-2), dim=-1, norm="forward")[..., : self.n_modes]
+        """Physical ``(..., nx)`` fields -> state ``(..., 2, n_modes, 2)``."""
+        spectrum = torch.fft.rfft(torch.stack((eta, phis), dim=-2), dim=-1, norm="forward")[..., : self.n_modes]
+        return torch.view_as_real(spectrum).contiguous()
 
     def to_fields(self, state: torch.Tensor, n: int | None = None) -> torch.Tensor:
-        """State ``(..., 2, n_modes)`` -> physical ``(..., 2, n)`` on ``n`` points (default nx)."""
-        n = n or self.nx
-        return torch.fft.irfft(state, n=n, dim=-1, norm="forward")
+        """State ``(..., 2, n_modes, 2)`` -> physical ``(..., 2, n)`` on ``n`` points (default nx)."""
+        return torch.fft.irfft(torch.view_as_complex(state), n=n or self.nx, dim=-1, norm="forward")
 
     def quadratic_energy(self, state: torch.Tensor) -> torch.Tensor:
-        """Linear-theory energy / rho per unit area, 0.5 sum (g |eta_j|^2 + k tanh(kd) |phi_j|^2) x 2."""
-        weights = torch.full_like(self.k, 2.0)
-        weights[0] = 1.0
-        density = GRAVITY * state[..., 0, :].abs().square() + self.omega.square() / GRAVITY * state[..., 1, :].abs().square()
-        return 0.5 * (weights * density).sum(-1)
+        """Linear-theory energy / rho per unit area, sum_j w_j (g |eta_j|^2 + k tanh(kd) |phi_j|^2) / 2."""
+        power = state.square().sum(-1)  # |coefficient|^2, (..., 2, n_modes)
+        density = GRAVITY * power[..., 0, :] + self.omega.square() / GRAVITY * power[..., 1, :]
+        return (self.energy_weights * density).sum(-1)
 
     def propagator(self, tau: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Exact linear evolution over tau: (cos, eta<-phi, phi<-eta) coefficients per mode.
@@ -297,7 +320,7 @@ class _ZakharovSpectralOperator:
         eta_j(tau) = cos(w tau) eta_j + (w / g) sin(w tau) phi_j,
         phi_j(tau) = cos(w tau) phi_j - (g / w) sin(w tau) eta_j,
         which solve eta_t = k tanh(kd) phi, phi_t = -g eta; the mean mode (w = 0) keeps eta
-        and gains -g tau eta in phi.
+        and gains -g tau eta in phi. Each coefficient is real, interleaved ``(n_modes, 2)``.
         """
         phase = self.omega * tau
         cosine = torch.cos(phase)
@@ -305,21 +328,23 @@ class _ZakharovSpectralOperator:
         safe_omega = torch.where(self.omega > 0, self.omega, torch.ones_like(self.omega))
         eta_from_phi = torch.where(self.omega > 0, safe_omega / GRAVITY * sine, torch.zeros_like(sine))
         phi_from_eta = torch.where(self.omega > 0, -GRAVITY / safe_omega * sine, torch.full_like(sine, -GRAVITY * tau))
-        return cosine, eta_from_phi, phi_from_eta
+        return _interleaved(cosine), _interleaved(eta_from_phi), _interleaved(phi_from_eta)
 
     @staticmethod
     def propagate(state: torch.Tensor, coefficients: tuple[torch.Tensor, torch.Tensor, torch.Tensor]) -> torch.Tensor:
+        """Apply ``propagator`` coefficients to a state ``(..., 2, n_modes, 2)`` (a new tensor)."""
         cosine, eta_from_phi, phi_from_eta = coefficients
-        eta, phi = state[..., 0, :], state[..., 1, :]
-        return torch.stack((cosine * eta + eta_from_phi * phi, cosine * phi + phi_from_eta * eta), dim=-2)
+        result = state * cosine
+        result[..., 0, :, :].addcmul_(state[..., 1, :, :], eta_from_phi)
+        result[..., 1, :, :].addcmul_(state[..., 0, :, :], phi_from_eta)
+        return result
 
     def linear_rhs(self, state: torch.Tensor) -> torch.Tensor:
         """Linear part (eta_t, phi_t) = (k tanh(kd) phi, -g eta) in Fourier space."""
-        eta, phi = state[..., 0, :], state[..., 1, :]
-        return torch.stack((self.omega.square() / GRAVITY * phi, -GRAVITY * eta), dim=-2)
+        return torch.stack((self.linear_factor * state[..., 1, :, :], -GRAVITY * state[..., 0, :, :]), dim=-3)
 
     def nonlinear_rhs(self, state: torch.Tensor, ramp: float = 1.0) -> torch.Tensor:
-        """Nonlinear part of (eta_t, Phi^s_t) of Eqs. (1)-(2), in Fourier space ``(..., 2, n_modes)``.
+        """Nonlinear part of (eta_t, Phi^s_t) of Eqs. (1)-(2), in Fourier space ``(..., 2, n_modes, 2)``.
 
         eta_t = W^(1) + N_eta, Phi^s_t = -g eta + N_phi with, for the consistent truncation
         (West et al. 1987), W_{<=p} = W^(1) + ... + W^(p) and [W^2]_{<=p} = sum_{i+j<=p} W^(i) W^(j):
@@ -329,19 +354,22 @@ class _ZakharovSpectralOperator:
         M >= 2), and for ``"full"`` products with W = W_{<=M}:
             N_eta = -eta_x Phi^s_x + (W - W^(1)) + eta_x^2 W
             N_phi = -1/2 (Phi^s_x)^2 + 1/2 W^2 (1 + eta_x^2).
-        Both are multiplied by ``ramp``.
+        Both are multiplied by ``ramp``. Not differentiable (writes into buffers).
         """
-        order, n_pad = self.order, self.n_pad
+        order, n_pad, n_modes = self.order, self.n_pad, self.n_modes
         if self.is_linear or ramp == 0.0:
             return torch.zeros_like(state)
-        eta_hat, phi_hat = state[..., 0:1, :], state[..., 1:2, :]
-        # One inverse FFT for eta, eta_x, Phi^s_x and d^l Phi^(1) / dz^l, l = 1 .. M; irfft
-        # zero-pads the kept modes to the n_pad grid.
-        spectra = torch.cat((eta_hat * self.eta_multipliers, phi_hat * self.phi_multipliers), dim=-2)
+        # One inverse FFT for eta, eta_x, Phi^s_x and d^l Phi^(1) / dz^l, l = 1 .. M, from a
+        # buffer whose modes above n_modes stay zero (the padding) from one call to the next.
+        spectra = self._padded_spectra(state.shape[:-3], state.dtype)
+        spectra_real = torch.view_as_real(spectra)
+        spectra_real[..., 0, :n_modes, :].copy_(state[..., 0, :, :])
+        torch.mul(torch.view_as_complex(state), self.ik, out=spectra[..., 1:3, :n_modes])
+        torch.mul(state[..., 1:2, :, :], self.first_vertical_factors, out=spectra_real[..., 3:, :n_modes, :])
         fields = torch.fft.irfft(spectra, n=n_pad, dim=-1, norm="forward")
         eta, eta_x, phi_x = fields[..., 0, :], fields[..., 1, :], fields[..., 2, :]
         w = _vertical_velocity_orders_last_axis(eta, fields[..., 3:, :], self.vertical_factors, n_pad, order)
-        slope_squared = eta_x.square()
+        slope_squared = eta_x * eta_x
         products = fields.new_empty(fields.shape[:-2] + (2, n_pad))
         n_eta, twice_n_phi = products[..., 0, :], products[..., 1, :]
         if self.truncation == "full":
@@ -350,7 +378,7 @@ class _ZakharovSpectralOperator:
                 w_total = w_total + term
             torch.addcmul(w_total - w[0], w_total, slope_squared, out=n_eta)
             n_eta.addcmul_(eta_x, phi_x, value=-1.0)
-            w_squared = w_total.square()
+            w_squared = w_total * w_total
             torch.addcmul(w_squared, w_squared, slope_squared, out=twice_n_phi)
             twice_n_phi.addcmul_(phi_x, phi_x, value=-1.0)
         else:
@@ -365,14 +393,27 @@ class _ZakharovSpectralOperator:
                     total = torch.addcmul(total, w[i - 1], prefix[p - i])
                 return total
 
-            torch.addcmul(prefix[order] - w[0], eta_x, phi_x, value=-1.0, out=n_eta)
+            nonlinear_w = w[1]
+            for term in w[2:]:
+                nonlinear_w = nonlinear_w + term
+            torch.addcmul(nonlinear_w, eta_x, phi_x, value=-1.0, out=n_eta)
             if order >= 3:
                 n_eta.addcmul_(slope_squared, prefix[order - 2])
             torch.addcmul(w_squared_up_to(order), phi_x, phi_x, value=-1.0, out=twice_n_phi)
             if order >= 4:
                 twice_n_phi.addcmul_(slope_squared, w_squared_up_to(order - 2))
-        nonlinear = torch.fft.rfft(products, dim=-1, norm="forward")[..., : self.n_modes]
+        nonlinear = torch.view_as_real(torch.fft.rfft(products, dim=-1, norm="forward"))[..., :n_modes, :]
         return nonlinear * (ramp * self.half_for_phi)
+
+    def _padded_spectra(self, batch_shape: torch.Size, dtype: torch.dtype) -> torch.Tensor:
+        """Complex zero buffer ``(*batch_shape, 3 + M, n_pad // 2 + 1)``, one per batch shape, reused."""
+        key = tuple(batch_shape)
+        if key not in self._spectra_buffers:
+            complex_dtype = torch.complex64 if dtype == torch.float32 else torch.complex128
+            self._spectra_buffers[key] = torch.zeros(
+                batch_shape + (3 + self.order, self.n_pad // 2 + 1), dtype=complex_dtype, device=self.k.device
+            )
+        return self._spectra_buffers[key]
 
 
 def _ramp(time: float, ramp_time: float) -> float:
@@ -406,27 +447,30 @@ def _lawson_rk4_step(
     half_time, end_time = time + 0.5 * step, time + step
     state_half = propagate(state, half)
     k1 = nonlinear(state, time)
-    k2 = nonlinear(propagate(state + (0.5 * step) * k1, half), half_time)
-    k3 = nonlinear(state_half + (0.5 * step) * k2, half_time)
+    k2 = nonlinear(propagate(torch.add(state, k1, alpha=0.5 * step), half), half_time)
+    k3 = nonlinear(torch.add(state_half, k2, alpha=0.5 * step), half_time)
     state_full = propagate(state_half, half)
-    k4 = nonlinear(state_full + step * propagate(k3, half), end_time)
-    increment = propagate(k1, full) + 2.0 * propagate(k2 + k3, half) + k4
-    return state_full + (step / 6.0) * increment
+    k4 = nonlinear(torch.add(state_full, propagate(k3, half), alpha=step), end_time)
+    increment = torch.add(propagate(k1, full), propagate(k2 + k3, half), alpha=2.0).add_(k4)
+    return increment.mul_(step / 6.0).add_(state_full)
 
 
 def default_time_step(max_wavenumber: float, depth: float) -> float:
-    """Default RK4 step [s]: 1/20 of the period of the shortest wave kept, omega_max dt = 0.31.
+    """Default RK4 step [s]: 1/20 of the period of the shortest wave kept (omega_max dt = 0.31).
 
     The integrating factor removes the stability limit of the linear part; what is left is
     the accuracy of the nonlinear terms, which in the rotating frame of the integrating
     factor oscillate at up to the frequency omega_max of the shortest kept wave. On the paper
-    grid (512 points over 2000 m, omega_max = 2.8 rad/s) this gives 0.11 s; with the measured
-    SSP of the time-stepping error after 300 s at steepness 0.13 (Lp = 100 m) of 2e-4, against
-    4.6e-3 for omega_max dt = 0.56 (see docs/physics.md).
+    grid (512 points over 2000 m, omega_max = 2.8 rad/s) this gives 0.11 s (0.1 s between
+    outputs 0.2 s apart), whose time-stepping error we measured as SSP 2e-4 after 300 s at
+    steepness 0.13, against 4.6e-3 at twice the step (docs/physics.md).
 
     Args:
         max_wavenumber: Largest wavenumber in the simulation [rad/m] (pi / dx without cutoff).
         depth: Water depth [m].
+
+    Returns:
+        The step [s].
     """
     shortest_period = 2.0 * math.pi / angular_frequency(max_wavenumber, depth)
     return shortest_period / DEFAULT_STEPS_PER_SHORTEST_PERIOD
@@ -456,7 +500,9 @@ def _check_simulation_arguments(
     if max_wavenumber is not None and (
         not isinstance(max_wavenumber, (int, float)) or not math.isfinite(max_wavenumber) or max_wavenumber <= 0
     ):
-        raise PhysicsInputError(f"simulate: max_wavenumber must be a positive float [rad/m] or None, got {max_wavenumber!r}")
+        raise PhysicsInputError(
+            f"simulate: max_wavenumber must be a positive float [rad/m] or None, got {max_wavenumber!r}"
+        )
     if isinstance(t_out, torch.Tensor):
         times = t_out.detach().double().reshape(-1).tolist() if t_out.ndim <= 1 else None
     else:
@@ -466,7 +512,7 @@ def _check_simulation_arguments(
             times = None
     if not times:
         raise PhysicsInputError(f"simulate: t_out must be a non-empty 1-D sequence of times, got {t_out!r}")
-    if not all(math.isfinite(t) for t in times) or times[0] < 0 or any(b <= a for a, b in zip(times, times[1:])):
+    if not all(math.isfinite(t) for t in times) or times[0] < 0 or any(b <= a for a, b in itertools.pairwise(times)):
         raise PhysicsInputError(
             f"simulate: t_out must be finite, start at t >= 0 and increase strictly, got {times[:3]}...{times[-1:]}"
         )
@@ -601,7 +647,7 @@ def zakharov_rhs(
 
     Returns:
         ``(eta_t [m/s], phis_t [m^2/s^2])``, each shaped like ``eta``, without the Nyquist
-        mode of even grids.
+        mode of even grids. Not differentiable (use ``vertical_velocity`` under autograd).
 
     Raises:
         PhysicsInputError: On invalid arguments.

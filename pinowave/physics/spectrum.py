@@ -6,6 +6,7 @@ relation; Hs = 4 sqrt(m0) with m0 the variance of the elevation.
 """
 
 import math
+import numbers
 from collections.abc import Sequence
 
 import torch
@@ -172,7 +173,7 @@ def significant_wave_height(eta: torch.Tensor, dim: int | tuple[int, ...] = -1) 
     return 4.0 * eta.std(dim=dim, correction=0)
 
 
-def _as_batch(name: str, value: float | int | Sequence[float] | torch.Tensor) -> list:
+def _as_batch(name: str, value: float | Sequence[float] | torch.Tensor) -> list:
     if isinstance(value, torch.Tensor):
         if value.ndim > 1:
             raise PhysicsInputError(f"linear_sea_state: {name} must be a scalar or 1-D, got shape {tuple(value.shape)}")
@@ -238,7 +239,10 @@ def linear_sea_state(
         isinstance(v, torch.Tensor) and v.ndim == 1 or (isinstance(v, Sequence) and not isinstance(v, str))
         for v in (peak_wavelength, steepness, seed)
     )
-    columns = {name: _as_batch(name, v) for name, v in (("peak_wavelength", peak_wavelength), ("steepness", steepness), ("seed", seed))}
+    columns = {
+        name: _as_batch(name, v)
+        for name, v in (("peak_wavelength", peak_wavelength), ("steepness", steepness), ("seed", seed))
+    }
     lengths = {len(v) for v in columns.values() if len(v) != 1}
     if len(lengths) > 1:
         sizes = ", ".join(f"{name} {len(v)}" for name, v in columns.items())
@@ -250,16 +254,16 @@ def linear_sea_state(
     if not isinstance(dx, (int, float)) or not math.isfinite(dx) or dx <= 0:
         raise PhysicsInputError(f"linear_sea_state: dx must be a positive finite float, got {dx!r}")
     for s in columns["seed"]:
-        if isinstance(s, bool) or not isinstance(s, int) or s < 0:
+        if isinstance(s, bool) or not isinstance(s, numbers.Integral) or s < 0:
             raise PhysicsInputError(f"linear_sea_state: seed must be a non-negative int, got {s!r}")
     domain_length = nx * dx
     for wavelength in columns["peak_wavelength"]:
-        if not isinstance(wavelength, (int, float)) or not 2 * dx < wavelength <= domain_length:
+        if not isinstance(wavelength, numbers.Real) or not 2 * dx < wavelength <= domain_length:
             raise PhysicsInputError(
                 f"linear_sea_state: peak_wavelength must lie in (2 dx, nx dx] = ({2 * dx}, {domain_length}] m, got {wavelength!r}"
             )
     for value in columns["steepness"]:
-        if not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+        if not isinstance(value, numbers.Real) or not math.isfinite(value) or value <= 0:
             raise PhysicsInputError(f"linear_sea_state: steepness must be positive, got {value!r}")
 
     n_modes = (nx + 1) // 2 - 1  # excludes the mean and, for even nx, the Nyquist mode
@@ -269,12 +273,14 @@ def linear_sea_state(
     wavelength = torch.tensor(columns["peak_wavelength"], dtype=torch.float64)
     hs = 2.0 * torch.tensor(columns["steepness"], dtype=torch.float64) / peak_wavenumber(wavelength)
     omega_p = peak_angular_frequency(wavelength, depth)
-    density = jonswap_tma(omega, hs=hs[:, None], omega_p=omega_p[:, None], depth=depth, gamma=gamma, sigma_a=sigma_a, sigma_b=sigma_b)
+    density = jonswap_tma(
+        omega, hs=hs[:, None], omega_p=omega_p[:, None], depth=depth, gamma=gamma, sigma_a=sigma_a, sigma_b=sigma_b
+    )
     amplitude = torch.sqrt(2.0 * density * d_omega)
     amplitude = amplitude * (hs / (4.0 * torch.sqrt((amplitude**2).sum(-1) / 2.0)))[:, None]
     phases = torch.stack(
         [
-            torch.rand(n_modes, generator=torch.Generator().manual_seed(s), dtype=torch.float64) * (2.0 * math.pi)
+            torch.rand(n_modes, generator=torch.Generator().manual_seed(int(s)), dtype=torch.float64) * (2.0 * math.pi)
             for s in columns["seed"]
         ]
     )
