@@ -137,9 +137,21 @@ class TrainedRun:
     result: Any  # pinowave.training.runner.FitResult
 
 
+# Test modules import the fixture below, which makes one fixture per module; this cache makes
+# them share one training run per pytest session (keyed by the session's temporary folder).
+_TRAINED: dict[str, TrainedRun] = {}
+
+
 @pytest.fixture(scope="session")
 def trained_run(tmp_path_factory) -> TrainedRun:
     """Fit 2 epochs, test, log everything (model registered as ``tiny-pino``); shared by modules."""
+    key = str(tmp_path_factory.getbasetemp())
+    if key not in _TRAINED:
+        _TRAINED[key] = _train(tmp_path_factory)
+    return _TRAINED[key]
+
+
+def _train(tmp_path_factory) -> TrainedRun:
     from pinowave.training.runner import fit_from_config
 
     root = tmp_path_factory.mktemp("trained")

@@ -142,6 +142,7 @@ def test_bad_input_fails_with_one_line_and_exit_code_2(store, tmp_path, capsys, 
     assert not (tmp_path / "checkpoints").exists()
 
 
+@pytest.mark.slow  # a fresh interpreter importing torch, Lightning and MLflow: 20-30 s here
 def test_the_executable_prints_one_line_for_a_bad_config(store, tmp_path):
     config = tiny_config(store, tmp_path)
     config["trainer"]["max_epochz"] = 3

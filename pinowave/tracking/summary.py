@@ -31,6 +31,7 @@ def print_summary(
     *,
     metrics: Mapping[str, float],
     facts: Mapping[str, Any],
+    paths: Mapping[str, str | None] | None = None,
     tracking_uri: str | None = None,
     run_id: str | None = None,
     stream: IO[str] | None = None,
@@ -41,7 +42,8 @@ def print_summary(
         title: e.g. ``"pinowave fit"``.
         metrics: Flat metric dict (``best/val/loss``, ``test/ssp_eta``, ...); missing or
             NaN entries are left out.
-        facts: Further rows shown as they are (best epoch, weights, checkpoint, model URI).
+        facts: Further rows shown as they are (best epoch, weights).
+        paths: Things to copy (checkpoint, model URI), printed unwrapped below the table.
         tracking_uri: MLflow tracking URI of the run; adds the command that opens the UI.
         run_id: MLflow run id.
         stream: Output stream (default stdout).
@@ -58,6 +60,11 @@ def print_summary(
             table.add_row(label, pattern.format(float(value)))
     if run_id:
         table.add_row("MLflow run", run_id)
+    console = Console(file=stream or sys.stdout, highlight=False)
+    console.print(table)
+    # Paths and commands go on lines of their own, never wrapped, so they can be copied.
+    lines = {name: value for name, value in (paths or {}).items() if value}
     if tracking_uri:
-        table.add_row("MLflow UI", ui_command(tracking_uri))
-    Console(file=stream or sys.stdout, soft_wrap=True, highlight=False).print(table)
+        lines["MLflow UI"] = ui_command(tracking_uri)
+    for name, value in lines.items():
+        console.print(f"[bold]{name}:[/] {value}", soft_wrap=True)

@@ -285,6 +285,8 @@ class PinowaveCLI(LightningCLI):
         Returns:
             The :class:`FitResult` (also kept as ``self.fit_result``).
         """
+        if ckpt_path is not None and weights_only is None:
+            weights_only = True  # pinowave checkpoints hold tensors and plain values only
         self.trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path, weights_only=weights_only, **kwargs)
         result = self._fit_result(model)
         if self.mlflow_logger is not None and self.mlflow_settings.log_model:
@@ -319,7 +321,8 @@ class PinowaveCLI(LightningCLI):
             print_summary(
                 "pinowave test",
                 metrics=metrics,
-                facts={"checkpoint": ckpt_path or "current weights"},
+                facts={} if ckpt_path else {"weights": "as initialised (no --ckpt_path)"},
+                paths={"checkpoint": ckpt_path},
                 tracking_uri=self.tracking_uri if self.mlflow_logger else None,
                 run_id=self.mlflow_logger.run_id if self.mlflow_logger else None,
             )
@@ -362,15 +365,14 @@ class PinowaveCLI(LightningCLI):
 
     def _print_summary(self, title: str, result: FitResult) -> None:
         facts = {
-            "best epoch": f"{result.best_epoch} of {result.epochs_run} run" if result.best_epoch >= 0 else None,
+            "best epoch": f"{result.best_epoch} ({result.epochs_run} epochs run)" if result.best_epoch >= 0 else None,
             "weights": f"{result.n_weights:,}",
-            "best checkpoint": result.best_checkpoint,
-            "MLflow model": result.model_uri,
         }
         print_summary(
             title,
             metrics={**result.metrics, **result.test_metrics},
             facts=facts,
+            paths={"best checkpoint": result.best_checkpoint, "MLflow model": result.model_uri},
             tracking_uri=self.tracking_uri if result.mlflow_run_id else None,
             run_id=result.mlflow_run_id,
         )

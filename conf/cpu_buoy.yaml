@@ -1,0 +1,37 @@
+# Paper case A on a CPU: the paper dataset (conf/data/paper.yaml: 1056 samples, 634 / 211 /
+# 211), a CPU-sized PINO, about 30 minutes of training on 2 cores.
+#
+#   pinowave generate --config conf/data/paper.yaml --out data/paper.h5    # once (CPU-heavy)
+#   pinowave fit --config conf/cpu_buoy.yaml
+#
+# The time axis is subsampled to dt = 0.4 s (t_stride 2: 500 x 250 points; the Nyquist
+# frequency is still 3.2 times the highest peak frequency). The x axis cannot be subsampled:
+# the paper's buoys (indices 125, 187, 249, 311, 374) would leave the grid (docs/training.md).
+# Size it for another machine with benchmarks/training_step.py --nx 500 --nt 250.
+# Paper (n_F 3, m 128, w 32, 300 epochs max, GPU): test mean SSP(eta) = 0.1035.
+seed_everything: 0
+trainer:
+  max_epochs: 25
+  accelerator: cpu
+  devices: 1
+model:
+  layers: 2
+  modes: 24
+  width: 12
+  padding: 12          # 500 -> 512 and 250 -> 262 points in the Fourier layers
+  lr: 0.003
+  lr_step_epochs: 8
+  lr_gamma: 0.5
+data:
+  path: data/paper.h5
+  generate_config: conf/data/paper.yaml
+  case: buoy
+  t_stride: 2
+  batch_size: 4
+  num_workers: 1
+early_stopping:
+  patience: 10
+test_after_fit: true
+mlflow:
+  experiment_name: cpu-buoy
+  run_name: case-A-cpu
