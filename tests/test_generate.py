@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from test_store import assert_same_h5_content
 
 from pinowave.cli import main as cli_main
 from pinowave.data import generate
@@ -27,7 +28,6 @@ from pinowave.data.generate import (
 from pinowave.data.store import StoreError, WaveStore
 from pinowave.physics.hosm import SimulationDiverged
 from pinowave.sensors import buoy_indices, shadow_mask
-from test_store import assert_same_h5_content
 
 # A tiny but physical design: 640 m periodic domain of 64 points (dx = 10 m), 60 saved,
 # 40 steps of 0.5 s, 2 Lp x 2 epsilon x 2 samples = 8 samples in batches of 2.
@@ -107,18 +107,30 @@ def test_quickstart_config_fits_the_pino_padding():
         ({"depth": 0}, "depth = 0.0: must be a positive"),
         ({"sea_states": {"steepnesses": [0.05, 0.25]}}, r"sea_states.steepnesses = 0.25: must lie in \(0, 0.2\]"),
         ({"sea_states": {"steepnesses": [0.0]}}, r"sea_states.steepnesses = 0.0: must lie in \(0, 0.2\]"),
-        ({"sea_states": {"peak_wavelengths": [60.0]}}, "peak_wavelengths = 60.0: not resolved by the grid: fewer than 8 points"),
+        (
+            {"sea_states": {"peak_wavelengths": [60.0]}},
+            "peak_wavelengths = 60.0: not resolved by the grid: fewer than 8 points",
+        ),
         ({"sea_states": {"peak_wavelengths": [700.0]}}, "peak_wavelengths = 700.0: longer than the domain"),
         ({"sea_states": {"peak_wavelengths": {"start": 100, "stop": 150, "step": 20}}}, "not a whole number of steps"),
-        ({"sensors": {"buoy_positions": [100.0, 900.0]}}, r"sensors.buoy_positions = 900.0: outside the saved window \[0, 590\] m"),
+        (
+            {"sensors": {"buoy_positions": [100.0, 900.0]}},
+            r"sensors.buoy_positions = 900.0: outside the saved window \[0, 590\] m",
+        ),
         ({"sensors": {"buoy_positions": [-1.0]}}, "sensors.buoy_positions = -1.0: outside the saved window"),
         ({"sensors": {"n_buoys": 40}}, "sensors.n_buoys = 40: more buoys than points in the central region"),
-        ({"sensors": {"radar": {"interval": 0.75}}}, "sensors.radar.interval = 0.75: not a multiple of the output step grid.dt_out = 0.5 s"),
+        (
+            {"sensors": {"radar": {"interval": 0.75}}},
+            "sensors.radar.interval = 0.75: not a multiple of the output step grid.dt_out = 0.5 s",
+        ),
         ({"physics": {"max_wavenumber_factor": 0.5}}, "physics.max_wavenumber_factor = 0.5: must be a number > 1"),
         ({"physics": {"dt": 0.3}}, "grid.dt_out = 0.5: not a multiple of the HOSM step physics.dt = 0.3 s"),
         ({"grid": {"saved_points": 65}}, "grid.saved_points = 65: more than grid.n_points = 64"),
         ({"split": {"train": 0.7}}, "split = .*: fractions sum to 1.1, not 1"),
-        ({"sensors": {"radar": {"antena_height": 30.0}}}, "unknown key 'sensors.radar.antena_height'; did you mean 'antenna_height'"),
+        (
+            {"sensors": {"radar": {"antena_height": 30.0}}},
+            "unknown key 'sensors.radar.antena_height'; did you mean 'antenna_height'",
+        ),
         ({"batchsize": 4}, "unknown key 'batchsize'; did you mean 'batch_size'"),
         ({"grid": {"n_points": "many"}}, "grid.n_points = 'many': expected an integer"),
         ({"sensors": {"radar": {"antenna_height": 5.0}}}, "sensors.radar.antenna_height = 5.0: not above 2 Hs"),
@@ -207,7 +219,9 @@ def test_seeds_are_distinct_and_independent_of_the_rest_of_the_design():
     assert len(set(seeds)) == len(seeds)
     smaller = GenerationConfig.from_dict({"sea_states": {"peak_wavelengths": [150.0], "steepnesses": [0.05]}})
     for sample in plan_samples(smaller):
-        twin = next(s for s in paper if (s.peak_wavelength, s.steepness, s.replicate) == (150.0, 0.05, sample.replicate))
+        twin = next(
+            s for s in paper if (s.peak_wavelength, s.steepness, s.replicate) == (150.0, 0.05, sample.replicate)
+        )
         assert (sample.seed, sample.noise_seed) == (twin.seed, twin.noise_seed)
     assert sample_seeds(0, 150.0, 0.05, 0) != sample_seeds(1, 150.0, 0.05, 0)
 
@@ -233,7 +247,10 @@ def test_generated_file_contents(tiny_config, tiny_reference):
     np.testing.assert_array_equal(store.metadata.seed, [s.seed for s in samples])
     np.testing.assert_array_equal(store.metadata.split, [s.split for s in samples])
     np.testing.assert_allclose(store.metadata.hs, [s.steepness * s.peak_wavelength / math.pi for s in samples])
-    assert np.bincount(store.metadata.split, minlength=3).tolist() == np.bincount([s.split for s in samples], minlength=3).tolist()
+    assert (
+        np.bincount(store.metadata.split, minlength=3).tolist()
+        == np.bincount([s.split for s in samples], minlength=3).tolist()
+    )
     assert store.generator_config == json.loads(tiny_config.to_json())
     x = torch.as_tensor(store.grid.x)
     for i in range(len(store)):
@@ -262,7 +279,12 @@ def test_xarray_reads_generated_file(tiny_reference):
 
 def test_generation_is_deterministic(tmp_path, tiny_config, tiny_reference):
     again = tmp_path / "again.h5"
-    generate_dataset(tiny_config, again, progress=False)
+    torch.set_num_threads(2)
+    try:
+        generate_dataset(tiny_config, again, progress=False, threads=1)
+        assert torch.get_num_threads() == 2, "the caller's thread setting is restored"
+    finally:
+        torch.set_num_threads(1)
     assert_same_h5_content(tiny_reference, again)
 
 
@@ -344,14 +366,21 @@ def test_diverged_samples_are_dropped_and_reported(tmp_path, monkeypatch, capsys
     with h5py.File(out, "r") as file:
         record = json.loads(file.attrs["dropped_samples"])
     assert record == [
-        {"peak_wavelength": 150.0, "steepness": victim.steepness, "seed": victim.seed, "reason": "simulation diverged at t = 12.50 s"}
+        {
+            "peak_wavelength": 150.0,
+            "steepness": victim.steepness,
+            "seed": victim.seed,
+            "reason": "simulation diverged at t = 12.50 s",
+        }
     ]
     # samples batched with the victim are integrated again without it
     partner = next(s for s in plan_batches(tiny_config, samples) if victim in s)
     for sample in partner:
         if sample is not victim:
             new_index = kept.index(sample.index)
-            np.testing.assert_allclose(store.read(new_index, "eta")["eta"], reference.read(sample.index, "eta")["eta"], atol=1e-4)
+            np.testing.assert_allclose(
+                store.read(new_index, "eta")["eta"], reference.read(sample.index, "eta")["eta"], atol=1e-4
+            )
 
 
 @pytest.mark.slow
@@ -362,12 +391,16 @@ def test_worker_processes_give_the_same_file(tmp_path, tiny_config, tiny_referen
     store, reference = WaveStore(out), WaveStore(tiny_reference)
     for i in range(len(store)):
         for name, values in reference.read(i).items():
-            np.testing.assert_allclose(store.read(i, name)[name], values, rtol=0, atol=1e-5 * max(1.0, np.abs(values).max()))
+            np.testing.assert_allclose(
+                store.read(i, name)[name], values, rtol=0, atol=1e-5 * max(1.0, np.abs(values).max())
+            )
 
 
 def test_workers_argument_is_checked(tmp_path, tiny_config, capsys):
     with pytest.raises(ConfigError, match="workers = 0: must be an integer >= 1"):
         generate_dataset(tiny_config, tmp_path / "a.h5", workers=0)
+    with pytest.raises(ConfigError, match="threads = 0: must be an integer >= 1 or None"):
+        generate_dataset(tiny_config, tmp_path / "a.h5", threads=0)
     config_path = _write_yaml(tmp_path / "tiny.yaml", TINY)
     assert generate.main(["--config", str(config_path), "--out", str(tmp_path / "a.h5"), "--threads", "0"]) == 2
     assert "--threads = 0" in capsys.readouterr().err

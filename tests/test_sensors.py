@@ -42,7 +42,7 @@ def test_buoy_indices_paper_layout():
 @pytest.mark.parametrize("nx", [12, 100, 244, 255, 500, 511])
 @pytest.mark.parametrize("n_buoys", [1, 2, 3, 5, 7])
 def test_buoy_indices_match_numpy_linspace(nx, n_buoys):
-    first = int(math.floor(0.25 * nx))
+    first = math.floor(0.25 * nx)
     if n_buoys > nx - 2 * first:
         with pytest.raises(SensorInputError, match="n_buoys"):
             buoy_indices(nx, n_buoys)
@@ -227,7 +227,9 @@ def test_snapshot_noise_is_seeded():
     x = _grid(200)
 
     def noisy(seed):
-        return radar_snapshots(eta, x, dt=0.5, interval=1.0, noise_std=0.1, generator=torch.Generator().manual_seed(seed))
+        return radar_snapshots(
+            eta, x, dt=0.5, interval=1.0, noise_std=0.1, generator=torch.Generator().manual_seed(seed)
+        )
 
     clean = radar_snapshots(eta, x, dt=0.5, interval=1.0)
     assert torch.equal(noisy(4), noisy(4))

@@ -58,7 +58,9 @@ def assert_same_h5_content(path_a: Path, path_b: Path) -> None:
                 np.testing.assert_equal(attrs_a[key], attrs_b[key], err_msg=f"{name}.{key}")
 
 
-def _layout(*, ground_truth=True, radar=True, buoys=True, config='{"grid": {"n_points": 32}}', n=N_SAMPLES) -> StoreLayout:
+def _layout(
+    *, ground_truth=True, radar=True, buoys=True, config='{"grid": {"n_points": 32}}', n=N_SAMPLES
+) -> StoreLayout:
     grid = Grid(x=np.arange(NX) * 3.90625, t=np.arange(NT) * 0.2, depth=500.0)
     metadata = SampleMetadata(
         peak_wavelength=np.linspace(100.0, 140.0, n),
@@ -291,7 +293,10 @@ def test_writer_rejects_bad_writes(tmp_path):
         with pytest.raises(StoreError, match="'wind' is not part"):
             writer.write([0], wind=np.zeros(3), **fields)
         bad = dict(fields, buoy_eta=np.zeros((1, 4, NT)))
-        with pytest.raises(StoreError, match=r"field 'buoy_eta' has shape \(1, 4, 30\), expected \(n_samples, n_buoys, nt\) = \(1, 3, 30\)"):
+        with pytest.raises(
+            StoreError,
+            match=r"field 'buoy_eta' has shape \(1, 4, 30\), expected \(n_samples, n_buoys, nt\) = \(1, 3, 30\)",
+        ):
             writer.write([0], **bad)
         with pytest.raises(StoreError, match=r"outside|must lie in"):
             writer.write([N_SAMPLES], **fields)
@@ -305,7 +310,12 @@ def test_writer_rejects_bad_writes(tmp_path):
 
 def test_inconsistent_layout_is_refused(tmp_path):
     layout = _layout()
-    bad_split = StoreLayout(**{**layout.__dict__, "metadata": SampleMetadata(**{**layout.metadata.__dict__, "split": np.full(N_SAMPLES, 3, np.int8)})})
+    bad_split = StoreLayout(
+        **{
+            **layout.__dict__,
+            "metadata": SampleMetadata(**{**layout.metadata.__dict__, "split": np.full(N_SAMPLES, 3, np.int8)}),
+        }
+    )
     with pytest.raises(StoreError, match="field 'split' holds 3"):
         WaveStoreWriter(tmp_path / "a.h5", bad_split)
     bad_buoys = StoreLayout(**{**layout.__dict__, "buoy_index": np.array([3, NX], dtype=np.int64)})

@@ -20,10 +20,10 @@ from pinowave.data.store import (
 
 __all__ = [
     "CASE_FIELDS",
-    "ConfigError",
     "FIELD_NAMES",
-    "GenerationConfig",
     "SPLIT_CODES",
+    "ConfigError",
+    "GenerationConfig",
     "Grid",
     "RadarSettings",
     "SampleMetadata",

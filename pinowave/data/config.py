@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import itertools
 import json
 import math
 import os
@@ -213,7 +214,7 @@ class GenerationConfig:
         grid = self.grid
         if self.sensors.buoy_positions is None:
             return buoy_indices(grid.saved_points, self.sensors.n_buoys).tolist()
-        return [int(round(position / grid.dx)) for position in self.sensors.buoy_positions]
+        return [round(position / grid.dx) for position in self.sensors.buoy_positions]
 
     def calibration_grid_index(self) -> int:
         """The calibration buoy of the radar case: the middle buoy."""
@@ -294,7 +295,11 @@ class GenerationConfig:
             fail("grid.saved_points", grid.saved_points, f"more than grid.n_points = {grid.n_points}")
         _positive(fail, "grid.dt_out", grid.dt_out)
         _int_at_least(fail, "grid.n_steps_out", grid.n_steps_out, 2)
-        if not (isinstance(self.depth, (int, float)) and not isinstance(self.depth, bool)) or math.isnan(self.depth) or self.depth <= 0:
+        if (
+            not (isinstance(self.depth, (int, float)) and not isinstance(self.depth, bool))
+            or math.isnan(self.depth)
+            or self.depth <= 0
+        ):
             fail("depth", self.depth, "must be a positive number of metres (.inf for deep water)")
 
         spectrum = self.spectrum
@@ -307,7 +312,10 @@ class GenerationConfig:
             fail("sea_states.peak_wavelengths", list(states.peak_wavelengths), "needs at least one value")
         if not states.steepnesses:
             fail("sea_states.steepnesses", list(states.steepnesses), "needs at least one value")
-        for key, values in (("sea_states.peak_wavelengths", states.peak_wavelengths), ("sea_states.steepnesses", states.steepnesses)):
+        for key, values in (
+            ("sea_states.peak_wavelengths", states.peak_wavelengths),
+            ("sea_states.steepnesses", states.steepnesses),
+        ):
             if len(set(values)) != len(values):
                 fail(key, list(values), "values repeat")
         shortest = MIN_POINTS_PER_WAVELENGTH * grid.dx
@@ -321,7 +329,11 @@ class GenerationConfig:
                     f"(dx = {grid.dx:g} m, need Lp >= {shortest:g} m)",
                 )
             if wavelength > grid.domain_length:
-                fail("sea_states.peak_wavelengths", wavelength, f"longer than the domain (grid.domain_length = {grid.domain_length:g} m)")
+                fail(
+                    "sea_states.peak_wavelengths",
+                    wavelength,
+                    f"longer than the domain (grid.domain_length = {grid.domain_length:g} m)",
+                )
         for steepness in states.steepnesses:
             if not _is_number(steepness) or not 0 < steepness <= MAX_STEEPNESS:
                 fail("sea_states.steepnesses", steepness, f"must lie in (0, {MAX_STEEPNESS}]")
@@ -334,9 +346,11 @@ class GenerationConfig:
             fail("physics.truncation", physics.truncation, f"expected one of {', '.join(TRUNCATIONS)}")
         _non_negative(fail, "physics.relaxation_periods", physics.relaxation_periods)
         _non_negative(fail, "physics.ramp_periods", physics.ramp_periods)
-        if physics.max_wavenumber_factor is not None:
-            if not _is_number(physics.max_wavenumber_factor) or not physics.max_wavenumber_factor > 1.0:
-                fail("physics.max_wavenumber_factor", physics.max_wavenumber_factor, "must be a number > 1 (the cutoff must keep the peak) or null")
+        factor = physics.max_wavenumber_factor
+        if factor is not None and (not _is_number(factor) or not factor > 1.0):
+            fail(
+                "physics.max_wavenumber_factor", factor, "must be a number > 1 (the cutoff must keep the peak) or null"
+            )
         if physics.dt is not None:
             _positive(fail, "physics.dt", physics.dt)
             if not _is_multiple(grid.dt_out, physics.dt):
@@ -348,16 +362,28 @@ class GenerationConfig:
             try:
                 buoy_indices(grid.saved_points, sensors.n_buoys)
             except PhysicsInputError:
-                fail("sensors.n_buoys", sensors.n_buoys, f"more buoys than points in the central region of {grid.saved_points} saved points")
+                fail(
+                    "sensors.n_buoys",
+                    sensors.n_buoys,
+                    f"more buoys than points in the central region of {grid.saved_points} saved points",
+                )
         else:
             if not sensors.buoy_positions:
                 fail("sensors.buoy_positions", [], "needs at least one position (or null for the default layout)")
             for position in sensors.buoy_positions:
                 if not _is_number(position) or not 0 <= position <= (grid.saved_points - 1) * grid.dx:
-                    fail("sensors.buoy_positions", position, f"outside the saved window [0, {(grid.saved_points - 1) * grid.dx:g}] m")
+                    fail(
+                        "sensors.buoy_positions",
+                        position,
+                        f"outside the saved window [0, {(grid.saved_points - 1) * grid.dx:g}] m",
+                    )
             snapped = self.buoy_grid_indices()
-            if any(b <= a for a, b in zip(snapped, snapped[1:])):
-                fail("sensors.buoy_positions", list(sensors.buoy_positions), f"must be increasing and on distinct grid points (dx = {grid.dx:g} m)")
+            if any(b <= a for a, b in itertools.pairwise(snapped)):
+                fail(
+                    "sensors.buoy_positions",
+                    list(sensors.buoy_positions),
+                    f"must be increasing and on distinct grid points (dx = {grid.dx:g} m)",
+                )
         radar = sensors.radar
         if not isinstance(radar.enabled, bool):
             fail("sensors.radar.enabled", radar.enabled, "expected true or false")
@@ -377,7 +403,11 @@ class GenerationConfig:
         try:
             snapshot_stride(grid.dt_out, radar.interval)  # the radar's own rule
         except PhysicsInputError:
-            fail("sensors.radar.interval", radar.interval, f"not a multiple of the output step grid.dt_out = {grid.dt_out:g} s")
+            fail(
+                "sensors.radar.interval",
+                radar.interval,
+                f"not a multiple of the output step grid.dt_out = {grid.dt_out:g} s",
+            )
         _non_negative(fail, "sensors.radar.noise_std", radar.noise_std)
 
         split = self.split
@@ -385,7 +415,11 @@ class GenerationConfig:
             _non_negative(fail, f"split.{key}", getattr(split, key))
         total = split.train + split.val + split.test
         if abs(total - 1.0) > 1e-9:
-            fail("split", {"train": split.train, "val": split.val, "test": split.test}, f"fractions sum to {total:g}, not 1")
+            fail(
+                "split",
+                {"train": split.train, "val": split.val, "test": split.test},
+                f"fractions sum to {total:g}, not 1",
+            )
         _int_at_least(fail, "split.seed", split.seed, 0)
 
         _int_at_least(fail, "batch_size", self.batch_size, 1)
@@ -403,7 +437,9 @@ class GenerationConfig:
 def _show(value: Any) -> str:
     if isinstance(value, float):
         return repr(round(value, 12))
-    return repr(value) if isinstance(value, str) else json.dumps(value) if isinstance(value, (list, dict)) else repr(value)
+    return (
+        repr(value) if isinstance(value, str) else json.dumps(value) if isinstance(value, (list, dict)) else repr(value)
+    )
 
 
 def _is_number(value: Any) -> bool:

@@ -331,7 +331,9 @@ def simulate_samples(
                     c2=radar.c2,
                     slope=slope[i],
                     noise_std=radar.noise_std,
-                    generator=torch.Generator(device=device).manual_seed(sample.noise_seed) if radar.noise_std > 0 else None,
+                    generator=torch.Generator(device=device).manual_seed(sample.noise_seed)
+                    if radar.noise_std > 0
+                    else None,
                 )
                 for i, sample in enumerate(samples)
             ]
@@ -391,12 +393,14 @@ def _worker_main(tasks: multiprocessing.Queue, results: multiprocessing.Queue) -
         config, batch = job
         try:
             results.put((_run_batch(config, batch), None))
-        except BaseException:
+        except Exception:  # noqa: BLE001 - reported to the parent with its traceback
             results.put((None, traceback.format_exc()))
             return
 
 
-def _run_in_workers(config: GenerationConfig, jobs: list[list[PlannedSample]], workers: int, save: Callable[[_BatchResult], None]) -> None:
+def _run_in_workers(
+    config: GenerationConfig, jobs: list[list[PlannedSample]], workers: int, save: Callable[[_BatchResult], None]
+) -> None:
     """Simulate ``jobs`` in ``workers`` spawned processes; ``save`` each result as it arrives.
 
     Results arrive in any order: every sample has its own place in the file. A worker that
@@ -405,7 +409,9 @@ def _run_in_workers(config: GenerationConfig, jobs: list[list[PlannedSample]], w
     """
     context = multiprocessing.get_context("spawn")
     tasks, results = context.Queue(), context.Queue()
-    processes = [context.Process(target=_worker_main, args=(tasks, results), daemon=True) for _ in range(min(workers, len(jobs)))]
+    processes = [
+        context.Process(target=_worker_main, args=(tasks, results), daemon=True) for _ in range(min(workers, len(jobs)))
+    ]
     for process in processes:
         process.start()
     for job in jobs:
@@ -460,6 +466,7 @@ def generate_dataset(
     overwrite: bool = False,
     progress: bool = True,
     workers: int = 1,
+    threads: int | None = 1,
     stream: TextIO | None = None,
 ) -> GenerationReport:
     """Generate (or resume generating) a dataset file.
@@ -474,6 +481,10 @@ def generate_dataset(
             1 = simulate in this process with torch's current thread setting). Small FFTs
             gain little from intra-op threads, so on a CPU ``workers = cores`` is fastest.
             Results agree with a single-process run to rounding, not always bit for bit.
+        threads: torch intra-op threads while a single-process CPU run simulates (restored
+            afterwards); None keeps the current setting. One is the default because the
+            HOSM's small FFTs gain little from more and lose several-fold when other
+            processes share the cores.
         stream: Text stream for progress and messages (default ``sys.stderr``).
 
     Returns:
@@ -485,7 +496,14 @@ def generate_dataset(
         StoreError: ``out`` exists without ``overwrite``, or a partial file of another config.
     """
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
 
     started = time.perf_counter()
     config = load_config(config)
@@ -494,6 +512,8 @@ def generate_dataset(
         raise ConfigError(f"device = {config.device!r}: CUDA is not available on this machine")
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ConfigError(f"workers = {workers!r}: must be an integer >= 1")
+    if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
+        raise ConfigError(f"threads = {threads!r}: must be an integer >= 1 or None")
     if workers > 1 and device.type != "cpu":
         raise ConfigError(f"workers = {workers}: parallel worker processes are for device 'cpu', not {config.device!r}")
     samples = plan_samples(config)
@@ -529,14 +549,19 @@ def generate_dataset(
                 bar.update(task, completed=writer.n_written + len(writer.dropped))
 
             if workers == 1:
-                for job in jobs:
-                    done_before = writer.n_written + len(writer.dropped)
-                    size = len(job)
+                threads_before = torch.get_num_threads()
+                if threads is not None and device.type == "cpu":
+                    torch.set_num_threads(threads)
+                try:
+                    for job in jobs:
+                        done_before, size = writer.n_written + len(writer.dropped), len(job)
 
-                    def show(fraction: float, done_before: int = done_before, size: int = size) -> None:
-                        bar.update(task, completed=done_before + fraction * size)
+                        def show(fraction: float, done_before: int = done_before, size: int = size) -> None:
+                            bar.update(task, completed=done_before + fraction * size)
 
-                    save(_run_batch(config, job, show if progress else None))
+                        save(_run_batch(config, job, show if progress else None))
+                finally:
+                    torch.set_num_threads(threads_before)
             elif jobs:
                 _run_in_workers(config, jobs, workers, save)
         # this run's drops and those of an interrupted earlier run, in design order
@@ -593,9 +618,11 @@ def _parser() -> argparse.ArgumentParser:
         "--workers", type=int, default=1, help="CPU processes simulating in parallel, one thread each (default 1)"
     )
     parser.add_argument(
-        "--threads", type=int, help="torch threads of this process when --workers is 1 (default: torch's own choice)"
+        "--threads", type=int, default=1, help="torch threads of this process when --workers is 1 (default 1)"
     )
-    parser.add_argument("--quiet", action="store_true", help="no progress bar or summary (dropped samples are still listed)")
+    parser.add_argument(
+        "--quiet", action="store_true", help="no progress bar or summary (dropped samples are still listed)"
+    )
     return parser
 
 
@@ -623,11 +650,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             overrides["batch_size"] = args.batch_size
         if overrides:
             config = config.replace(**overrides)
-        if args.threads is not None:
-            if args.threads < 1:
-                raise ConfigError(f"--threads = {args.threads}: must be an integer >= 1")
-            torch.set_num_threads(args.threads)
-        generate_dataset(config, args.out, overwrite=args.overwrite, progress=not args.quiet, workers=args.workers)
+        if args.threads < 1:
+            raise ConfigError(f"--threads = {args.threads}: must be an integer >= 1")
+        generate_dataset(
+            config,
+            args.out,
+            overwrite=args.overwrite,
+            progress=not args.quiet,
+            workers=args.workers,
+            threads=args.threads,
+        )
     except (ConfigError, StoreError, PhysicsInputError) as error:
         print(f"pinowave generate: error: {error}", file=sys.stderr)
         return 2
@@ -642,9 +674,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 __all__ = [
     "CONFIG_DIR",
-    "WorkerError",
     "GenerationReport",
     "PlannedSample",
+    "WorkerError",
     "generate_dataset",
     "load_config",
     "main",
@@ -653,6 +685,6 @@ __all__ = [
     "plan_samples",
     "sample_seeds",
     "simulate_samples",
-    "stratified_split",
     "store_layout",
+    "stratified_split",
 ]

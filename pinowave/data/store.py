@@ -248,7 +248,9 @@ def validate_layout(layout: StoreLayout, where: str) -> None:
     grid = layout.grid
     for axis_name, axis in (("x", grid.x), ("t", grid.t)):
         if axis.ndim != 1 or axis.shape[0] < 2 or not np.all(np.isfinite(axis)):
-            raise StoreError(f"{where}: coordinate {axis_name!r} must be 1-D, finite, with >= 2 points, got shape {axis.shape}")
+            raise StoreError(
+                f"{where}: coordinate {axis_name!r} must be 1-D, finite, with >= 2 points, got shape {axis.shape}"
+            )
         steps = np.diff(axis)
         if not np.all(steps > 0) or np.ptp(steps) > _UNIFORM_GRID_RTOL * abs(steps[0]):
             raise StoreError(f"{where}: coordinate {axis_name!r} must be uniform and increasing")
@@ -269,9 +271,13 @@ def validate_layout(layout: StoreLayout, where: str) -> None:
     if layout.buoy_index is not None:
         index = layout.buoy_index
         if index.ndim != 1 or index.shape[0] < 1 or index.dtype != np.int64:
-            raise StoreError(f"{where}: field 'buoy_index' must be a non-empty 1-D int64 array, got shape {index.shape} {index.dtype}")
+            raise StoreError(
+                f"{where}: field 'buoy_index' must be a non-empty 1-D int64 array, got shape {index.shape} {index.dtype}"
+            )
         if index.min() < 0 or index.max() >= grid.nx or np.any(np.diff(index) <= 0):
-            raise StoreError(f"{where}: field 'buoy_index' must be increasing indices in [0, {grid.nx}), got {index.tolist()}")
+            raise StoreError(
+                f"{where}: field 'buoy_index' must be increasing indices in [0, {grid.nx}), got {index.tolist()}"
+            )
     if layout.radar is not None:
         if layout.calibration_index is None:
             raise StoreError(f"{where}: radar data needs a calibration buoy (calibration_index)")
@@ -604,7 +610,9 @@ class WaveStore:
                 raise StoreError(f"{self._where}: field {name!r} is missing")
         return fields
 
-    def read(self, index: int, fields: Iterable[str] | str | None = None, *, check_finite: bool = False) -> dict[str, np.ndarray]:
+    def read(
+        self, index: int, fields: Iterable[str] | str | None = None, *, check_finite: bool = False
+    ) -> dict[str, np.ndarray]:
         """Arrays of one sample.
 
         Args:
@@ -630,7 +638,9 @@ class WaveStore:
                     raise StoreError(f"{self._where}: field {name!r} of sample {index} contains NaN or inf")
         return arrays
 
-    def read_many(self, indices: Sequence[int] | np.ndarray, fields: Iterable[str] | str | None = None) -> dict[str, np.ndarray]:
+    def read_many(
+        self, indices: Sequence[int] | np.ndarray, fields: Iterable[str] | str | None = None
+    ) -> dict[str, np.ndarray]:
         """Arrays of several samples stacked along a first axis, in the order given."""
         indices = np.asarray(indices, dtype=np.int64)
         fields = self.fields if fields is None else self._check_fields(fields)
@@ -648,7 +658,11 @@ class WaveStore:
             dataset = file[name]
             block = max(1, int(2**25 // max(1, np.prod(dataset.shape[1:]) * 4)))
             for start in range(0, dataset.shape[0], block):
-                finite = np.isfinite(dataset[start : start + block]).reshape(min(block, dataset.shape[0] - start), -1).all(axis=1)
+                finite = (
+                    np.isfinite(dataset[start : start + block])
+                    .reshape(min(block, dataset.shape[0] - start), -1)
+                    .all(axis=1)
+                )
                 if not finite.all():
                     raise StoreError(
                         f"{self._where}: field {name!r} of sample {start + int(np.argmin(finite))} contains NaN or inf"
@@ -732,7 +746,12 @@ def _first_layout_difference(stored: StoreLayout, requested: StoreLayout) -> str
         checks.append((name, getattr(stored.metadata, name), getattr(requested.metadata, name)))
     for name, old, new in checks:
         if isinstance(old, np.ndarray) or isinstance(new, np.ndarray):
-            same = old is not None and new is not None and np.shape(old) == np.shape(new) and np.array_equal(old, new, equal_nan=True)
+            same = (
+                old is not None
+                and new is not None
+                and np.shape(old) == np.shape(new)
+                and np.array_equal(old, new, equal_nan=True)
+            )
         else:
             same = old == new
         if not same:
@@ -804,7 +823,9 @@ class WaveStoreWriter:
                         "delete it or pass --overwrite"
                     )
                 status = np.asarray(file[_PROGRESS_GROUP]["status"][()], dtype=np.int8)
-                reasons = {int(k): v for k, v in json.loads(file[_PROGRESS_GROUP].attrs.get("drop_reasons", "{}")).items()}
+                reasons = {
+                    int(k): v for k, v in json.loads(file[_PROGRESS_GROUP].attrs.get("drop_reasons", "{}")).items()
+                }
             except BaseException:
                 file.close()
                 raise
@@ -874,14 +895,18 @@ class WaveStoreWriter:
     def dropped(self) -> list[DroppedSample]:
         """Samples dropped so far (in this run or a resumed one), by index."""
         _, progress = self._require_open()
-        return [DroppedSample(int(i), progress.reasons.get(int(i), "")) for i in np.flatnonzero(progress.status == _DROPPED)]
+        return [
+            DroppedSample(int(i), progress.reasons.get(int(i), "")) for i in np.flatnonzero(progress.status == _DROPPED)
+        ]
 
     def _set_status(self, indices: np.ndarray, value: int, reasons: Mapping[int, str] | None = None) -> None:
         file, progress = self._require_open()
         progress.status[indices] = value
         if reasons:
             progress.reasons.update(reasons)
-            file[_PROGRESS_GROUP].attrs["drop_reasons"] = json.dumps({str(k): v for k, v in sorted(progress.reasons.items())})
+            file[_PROGRESS_GROUP].attrs["drop_reasons"] = json.dumps(
+                {str(k): v for k, v in sorted(progress.reasons.items())}
+            )
         # rewriting the whole small vector keeps the record consistent after any interruption
         file[_PROGRESS_GROUP]["status"][...] = progress.status
         file.flush()

@@ -80,12 +80,9 @@ def buoy_series(eta: torch.Tensor, indices: torch.Tensor) -> torch.Tensor:
         raise SensorInputError(f"buoy_series: eta must be shaped (..., nx, nt), got shape {tuple(eta.shape)}")
     if indices.dim() != 1 or indices.is_floating_point() or indices.is_complex():
         raise SensorInputError(
-            f"buoy_series: indices must be a 1-D integer tensor, got shape {tuple(indices.shape)} "
-            f"dtype {indices.dtype}"
+            f"buoy_series: indices must be a 1-D integer tensor, got shape {tuple(indices.shape)} dtype {indices.dtype}"
         )
     nx = eta.shape[-2]
     if indices.numel() and (int(indices.min()) < 0 or int(indices.max()) >= nx):
-        raise SensorInputError(
-            f"buoy_series: indices must lie in [0, {nx}), got {indices.tolist()}"
-        )
+        raise SensorInputError(f"buoy_series: indices must lie in [0, {nx}), got {indices.tolist()}")
     return eta.index_select(-2, indices.to(device=eta.device, dtype=torch.int64))

@@ -61,7 +61,9 @@ def snapshot_stride(dt: float, interval: float) -> int:
     return stride
 
 
-def _check_geometry(caller: str, eta: torch.Tensor, x: torch.Tensor, antenna_height: float, antenna_x: float) -> torch.Tensor:
+def _check_geometry(
+    caller: str, eta: torch.Tensor, x: torch.Tensor, antenna_height: float, antenna_x: float
+) -> torch.Tensor:
     """Validate the common arguments; return the range R [m] shaped ``(nx, 1)`` like eta."""
     if eta.dim() < 2 or not eta.is_floating_point():
         raise SensorInputError(
@@ -84,8 +86,7 @@ def _check_geometry(caller: str, eta: torch.Tensor, x: torch.Tensor, antenna_hei
     highest = float(eta.detach().max()) if eta.numel() else -math.inf
     if highest >= antenna_height:
         raise SensorInputError(
-            f"{caller}: the surface reaches {highest:.3g} m, not below the antenna height "
-            f"{antenna_height} m"
+            f"{caller}: the surface reaches {highest:.3g} m, not below the antenna height {antenna_height} m"
         )
     return range_.unsqueeze(-1)
 
@@ -201,7 +202,9 @@ def tilt_modulation(
     if slope is None:
         slope = surface_slope(eta, x)
     elif slope.shape != eta.shape:
-        raise SensorInputError(f"tilt_modulation: slope must have the shape of eta {tuple(eta.shape)}, got {tuple(slope.shape)}")
+        raise SensorInputError(
+            f"tilt_modulation: slope must have the shape of eta {tuple(eta.shape)}, got {tuple(slope.shape)}"
+        )
     height_above_facet = antenna_height - eta
     # n.u with n = (-eta_x, 1) and u = (-R, z_a - eta)
     normal_dot_view = slope * range_ + height_above_facet
@@ -280,7 +283,9 @@ def radar_snapshots(
     if eta.dim() < 2:
         raise SensorInputError(f"radar_snapshots: eta must be shaped (..., nx, nt), got shape {tuple(eta.shape)}")
     if slope is not None and slope.shape != eta.shape:
-        raise SensorInputError(f"radar_snapshots: slope must have the shape of eta {tuple(eta.shape)}, got {tuple(slope.shape)}")
+        raise SensorInputError(
+            f"radar_snapshots: slope must have the shape of eta {tuple(eta.shape)}, got {tuple(slope.shape)}"
+        )
     if slope is None:
         # the slope along x of each snapshot does not need the other time steps
         slope = surface_slope(eta[..., ::stride], x)
