@@ -370,7 +370,7 @@ def test_diverged_samples_are_dropped_and_reported(tmp_path, monkeypatch, capsys
             "peak_wavelength": 150.0,
             "steepness": victim.steepness,
             "seed": victim.seed,
-            "reason": "simulation diverged at t = 12.50 s",
+            "reason": "simulation diverged at t = 12.50 s of simulated time (relaxation included)",
         }
     ]
     # samples batched with the victim are integrated again without it

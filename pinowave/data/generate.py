@@ -344,7 +344,7 @@ def simulate_samples(
 def _divergence_reason(error: SimulationDiverged) -> str:
     t = getattr(error, "time", None)
     if isinstance(t, (int, float)) and math.isfinite(t):
-        return f"simulation diverged at t = {t:.2f} s"
+        return f"simulation diverged at t = {t:.2f} s of simulated time (relaxation included)"
     return "simulation diverged (non-finite fields)"
 
 
