@@ -49,8 +49,19 @@ class TestArtifacts(Callback):
     def on_test_end(self, trainer: Trainer, pl_module: LightningModule) -> None:
         logger = trainer.logger
         table: dict[str, np.ndarray] = getattr(pl_module, "test_table", {})
-        if not isinstance(logger, MLFlowLogger) or not table:
+        if not isinstance(logger, MLFlowLogger) or not table or getattr(logger, "tracking_lost", False):
             return
+        try:
+            self._log_artifacts(trainer, pl_module, logger, table)
+        except Exception as error:  # noqa: BLE001 - a failed upload must not lose the test results
+            if hasattr(logger, "mark_tracking_lost"):
+                logger.mark_tracking_lost(error, "logging test artifacts")
+            else:
+                raise
+
+    def _log_artifacts(
+        self, trainer: Trainer, pl_module: LightningModule, logger: MLFlowLogger, table: dict[str, np.ndarray]
+    ) -> None:
         client, run_id = logger.experiment, logger.run_id
         with tempfile.TemporaryDirectory(prefix="pinowave-test-") as scratch:
             folder = Path(scratch)

@@ -6,7 +6,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from lightning.pytorch.loggers import MLFlowLogger
-from lightning.pytorch.utilities.rank_zero import rank_zero_only
+from lightning.pytorch.utilities.rank_zero import rank_zero_only, rank_zero_warn
 
 __all__ = ["EpochMLFlowLogger", "flatten_config"]
 
@@ -21,16 +21,46 @@ class EpochMLFlowLogger(MLFlowLogger):
     Hyperparameters are not logged through :meth:`log_hyperparams` (the LightningModule
     saves them with ``logger=False``): :func:`pinowave.tracking.run.start_run` logs the whole
     resolved config instead, so there is one flat set of params per run.
+
+    A tracking server that stops answering (after the MLflow client's own retries) must not
+    cost the training: the first failure prints one warning naming the server, marks the
+    logger ``tracking_lost``, and training goes on untracked; checkpoints are unaffected.
     """
+
+    tracking_lost: bool = False
+
+    def mark_tracking_lost(self, error: BaseException, what: str) -> None:
+        """Stop tracking this run after ``error`` while doing ``what``; warn once."""
+        if not self.tracking_lost:
+            reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+            rank_zero_warn(
+                f"pinowave: MLflow tracking at {self._tracking_uri} failed while {what} ({reason[:200]}); "
+                f"training continues without tracking run {self.run_id}"
+            )
+        self.tracking_lost = True
 
     @rank_zero_only
     def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
+        if self.tracking_lost:
+            return
         metrics = dict(metrics)
         epoch = metrics.pop("epoch", None)
         if epoch is not None:
             step = int(epoch)
         if metrics:
-            super().log_metrics(metrics, step)
+            try:
+                super().log_metrics(metrics, step)
+            except Exception as error:  # noqa: BLE001 - any transport error of the MLflow client
+                self.mark_tracking_lost(error, "logging metrics")
+
+    @rank_zero_only
+    def finalize(self, status: str = "success") -> None:
+        if self.tracking_lost:
+            return
+        try:
+            super().finalize(status)
+        except Exception as error:  # noqa: BLE001
+            self.mark_tracking_lost(error, "closing the run")
 
     @rank_zero_only
     def log_hyperparams(self, params: Any) -> None:

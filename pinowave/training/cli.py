@@ -214,8 +214,9 @@ class PinowaveCLI(LightningCLI):
             return None
         self.tracking_uri = resolve_tracking_uri(settings.tracking_uri)
         if rank_zero_only.rank != 0:
-            # Other DDP ranks never log; Lightning gives them a dummy experiment.
-            return MLFlowLogger(experiment_name=settings.experiment_name, tracking_uri=self.tracking_uri)
+            # Other DDP ranks never log. They get no logger at all: an MLFlowLogger would open
+            # a client, and two processes migrating a new SQLite store at once crash.
+            return None
         tags = {"pinowave.command": self.subcommand or "fit"}
         resumed = self._resumed_checkpoint()
         resume_run_id = resumed.parent.name if resumed is not None else None
@@ -289,8 +290,11 @@ class PinowaveCLI(LightningCLI):
             weights_only = True  # pinowave checkpoints hold tensors and plain values only
         self.trainer.fit(model, datamodule=datamodule, ckpt_path=ckpt_path, weights_only=weights_only, **kwargs)
         result = self._fit_result(model)
-        if self.mlflow_logger is not None and self.mlflow_settings.log_model:
-            result.model_uri = self._log_best_model(result.best_checkpoint, model, datamodule)
+        if self._tracking() and self.mlflow_settings.log_model:
+            try:
+                result.model_uri = self._log_best_model(result.best_checkpoint, model, datamodule)
+            except Exception as error:  # noqa: BLE001 - the server went away; keep the result
+                self.mlflow_logger.mark_tracking_lost(error, "logging the best model")
         if self.test_after_fit if run_test is None else run_test:
             # "best" needs a checkpoint; without one (e.g. fast_dev_run) test the last weights.
             best = "best" if result.best_checkpoint else None
@@ -329,6 +333,10 @@ class PinowaveCLI(LightningCLI):
         return results
 
     # ------------------------------------------------------------------ helpers
+    def _tracking(self) -> bool:
+        """Whether this command still tracks to MLflow (a logger whose server has not failed)."""
+        return self.mlflow_logger is not None and not getattr(self.mlflow_logger, "tracking_lost", False)
+
     def _fit_result(self, model: PINOModule) -> FitResult:
         metrics = _floats(self.trainer.callback_metrics)
         checkpoint = self.trainer.checkpoint_callback
