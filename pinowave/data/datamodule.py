@@ -1,4 +1,4 @@
-"""LightningDataModule over a wave store file (HDF5, ``docs/hdf5_schema.md``).
+"""LightningDataModule over a wave store file (HDF5, ``README.md, "Dataset file"``).
 
 The file format belongs to :mod:`pinowave.data.store`; this module only chooses samples
 (the split stored in the file), optionally subsamples the grid, and batches.

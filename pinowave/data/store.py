@@ -1,5 +1,5 @@
 """The HDF5 wave store: one file per dataset, written by :class:`WaveStoreWriter`, read by
-:class:`WaveStore` (schema in ``docs/hdf5_schema.md``, the single documented layout).
+:class:`WaveStore` (schema in ``README.md, "Dataset file"``, the single documented layout).
 
 Reader contract (stable; the DataModule is built on it)::
 
