@@ -19,8 +19,10 @@ distributed grid; see its documentation.)
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -183,20 +185,52 @@ def claim_next_trial(
     does. Several workers may race for the last budget slots of an open search, so its trial
     count may exceed ``n_trials`` by at most the number of workers minus one.
     """
-    trials = storage.get_all_trials(study_id(study, storage), deepcopy=False)
-    budget = spec.trial_budget
-    if budget is not None and started_count(trials) >= budget:
-        return None
-    for waiting in (t for t in trials if t.state == TrialState.WAITING):
+    with _exclusive_claim(storage):
+        trials = storage.get_all_trials(study_id(study, storage), deepcopy=False)
+        budget = spec.trial_budget
+        if budget is not None and started_count(trials) >= budget:
+            return None
+        for waiting in (t for t in trials if t.state == TrialState.WAITING):
+            try:
+                # The storage lets exactly one caller move a WAITING trial to RUNNING.
+                if storage.set_trial_state_values(waiting._trial_id, TrialState.RUNNING):
+                    return optuna.Trial(study, waiting._trial_id)
+            except UpdateFinishedTrialError:
+                continue
+        if spec.sampler.is_grid:
+            return None
+        return study.ask()
+
+
+def _sqlite_database(storage: optuna.storages.BaseStorage) -> str | None:
+    """The database file of an SQLite-backed RDB storage (possibly cached), else ``None``."""
+    backend = getattr(storage, "_backend", storage)
+    url = getattr(backend, "url", None)
+    if isinstance(url, str) and url.startswith("sqlite:///") and len(url) > len("sqlite:///"):
+        return url[len("sqlite:///") :]
+    return None
+
+
+@contextlib.contextmanager
+def _exclusive_claim(storage: optuna.storages.BaseStorage) -> Iterator[None]:
+    """Serialise claims on an SQLite storage across the processes of this machine.
+
+    PostgreSQL and MySQL lock the trial row (``SELECT ... FOR UPDATE``) so that exactly one
+    worker moves a WAITING trial to RUNNING. SQLite ignores ``FOR UPDATE``: two workers can both
+    read WAITING and both write RUNNING (seen in CI: one grid point trained twice, another
+    never). An SQLite file is only shared by processes of one machine, so an advisory file
+    lock next to it restores the guarantee. The journal file storage has its own lock.
+    """
+    database = _sqlite_database(storage)
+    if database is None:
+        yield
+        return
+    with open(f"{database}.claim.lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
         try:
-            # The storage lets exactly one caller move a WAITING trial to RUNNING.
-            if storage.set_trial_state_values(waiting._trial_id, TrialState.RUNNING):
-                return optuna.Trial(study, waiting._trial_id)
-        except UpdateFinishedTrialError:
-            continue
-    if spec.sampler.is_grid:
-        return None
-    return study.ask()
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 @dataclass(frozen=True)
