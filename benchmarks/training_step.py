@@ -6,8 +6,9 @@ Sizes a training config for a machine before spending hours on it, e.g. ``conf/c
     python benchmarks/training_step.py --nx 500 --nt 250 --layers 2 --modes 24 --width 12 --batch 4
     python benchmarks/training_step.py --nx 244 --nt 244 --layers 2 --modes 16 --width 8     # quickstart
 
-Prints seconds per sample for the network alone, the loss alone, and the whole step, and the
-resulting epoch time for a given number of training and validation samples. Inputs are random
+Prints seconds per sample (the fastest of ``--repeats`` calls, as timeit does, since on a shared
+machine slower calls measure the neighbours) for the network alone, the loss alone, the whole
+step and a validation step, and the resulting epoch time for a number of train and val samples. Inputs are random
 (the cost does not depend on the values).
 """
 
@@ -23,11 +24,14 @@ from pinowave.training.module import PINOModule
 
 
 def per_sample(function, batch: int, repeats: int) -> float:
+    """Fastest of ``repeats`` calls, per sample: on a shared machine the others measure the neighbours."""
     function()  # warm-up: allocations, FFT plans
-    started = time.perf_counter()
+    times = []
     for _ in range(repeats):
+        started = time.perf_counter()
         function()
-    return (time.perf_counter() - started) / repeats / batch
+        times.append(time.perf_counter() - started)
+    return min(times) / batch
 
 
 def main() -> None:
@@ -41,7 +45,7 @@ def main() -> None:
     parser.add_argument("--width", type=int, default=12)
     parser.add_argument("--padding", type=int, default=12)
     parser.add_argument("--batch", type=int, default=4)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--train_samples", type=int, default=634)
     parser.add_argument("--val_samples", type=int, default=211)
     args = parser.parse_args()

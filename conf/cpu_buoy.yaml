@@ -11,16 +11,16 @@
 # Paper (n_F 3, m 128, w 32, 300 epochs max, GPU): test mean SSP(eta) = 0.1035.
 seed_everything: 0
 trainer:
-  max_epochs: 25
+  max_epochs: 20       # about 1.5 min per epoch on 2 cores (benchmarks/training_step.py)
   accelerator: cpu
   devices: 1
 model:
   layers: 2
-  modes: 24
+  modes: 64            # of 512 x 262 padded points: up to 0.2 rad/m and 3.8 rad/s (1.5 omega_p at Lp = 100 m)
   width: 12
   padding: 12          # 500 -> 512 and 250 -> 262 points in the Fourier layers
   lr: 0.003
-  lr_step_epochs: 8
+  lr_step_epochs: 7
   lr_gamma: 0.5
 data:
   path: data/paper.h5
@@ -28,7 +28,7 @@ data:
   case: buoy
   t_stride: 2
   batch_size: 4
-  num_workers: 1
+  num_workers: 0
 early_stopping:
   patience: 10
 test_after_fit: true

@@ -194,7 +194,8 @@ def _draw_measurements(axes, case, measurements, x, t, sensor_index, t_radar, x_
                 vmin=-limit, vmax=limit,
                 extent=(tc[0], tc[-1], x[index] - half_width, x[index] + half_width),
             )
-        axes.set_ylim(x[x_slice][0], x[x_slice][-1])
+        # The outer buoys sit on the edges of the central region: keep their whole strips.
+        axes.set_ylim(x[x_slice][0] - half_width, x[x_slice][-1] + half_width)
         axes.set_xlim(tc[0], tc[-1])
         axes.set_title("buoy measurements $\\eta_m$")
     axes.set_xlabel("t [s]")
