@@ -138,6 +138,29 @@ def test_quickstart_config_fits_the_pino_padding():
         ({"dtype": "float16"}, "dtype = 'float16': expected one of float32, float64"),
         ({"device": "toaster"}, "device = 'toaster': not a torch device"),
         ({"batch_size": 0}, "batch_size = 0: must be an integer >= 1"),
+        ({"grid": {"future_horizon": -10.0}}, "grid.future_horizon = -10.0: must be a non-negative number"),
+        (
+            {"grid": {"future_horizon": 1.25}},
+            "grid.future_horizon = 1.25: cannot be saved: not a multiple of the output step grid.dt_out = 0.5 s",
+        ),
+        (
+            {"physics": {"stabilization": {"filter_strength": 0.0}}},
+            r"physics.stabilization.filter_strength = 0.0: must lie in \(0, 700\]",
+        ),
+        (
+            {"physics": {"stabilization": {"filter_order": 1.0}}},
+            r"physics.stabilization.filter_order = 1.0: must lie in \[2, 100\]",
+        ),
+        (
+            {"physics": {"stabilization": {"cutoff_ratio": 1.5}}},
+            r"physics.stabilization.cutoff_ratio = 1.5: must lie in \(0, 1\)",
+        ),
+        ({"physics": {"stabilization": {"levels": 0}}}, r"physics.stabilization.levels = 0: must be an integer in \[1, 8\]"),
+        (
+            {"physics": {"stabilization": {"enabled": "yes"}}},
+            "physics.stabilization.enabled = 'yes': expected true or false",
+        ),
+        ({"physics": {"stabilization": {"strength": 3.0}}}, "unknown key 'physics.stabilization.strength'"),
     ],
 )
 def test_bad_config_is_refused_before_any_work(tmp_path, capsys, changes, message):
@@ -301,7 +324,7 @@ def test_interrupted_run_resumes_to_identical_file(tmp_path, monkeypatch, tiny_c
     config_path = _write_yaml(tmp_path / "tiny.yaml", TINY)
     out = tmp_path / "tiny.h5"
     monkeypatch.setattr(generate, "simulate", crash_on_third_batch)
-    assert cli_main(["generate", "--config", str(config_path), "--out", str(out), "--quiet"]) == 130
+    assert cli_main(["generate", "--config", str(config_path), "--out", str(out), "--quiet", "--workers", "1"]) == 130
     assert not out.exists() and Path(f"{out}.part").exists()
     monkeypatch.setattr(generate, "simulate", real_simulate)
     report = generate_dataset(config_path, out, progress=False)
@@ -318,10 +341,10 @@ def test_partial_file_of_another_config_is_refused(tmp_path, monkeypatch, capsys
 
     monkeypatch.setattr(generate, "simulate", crash)
     first = _write_yaml(tmp_path / "a.yaml", TINY)
-    assert generate.main(["--config", str(first), "--out", str(out), "--quiet"]) == 130
+    assert generate.main(["--config", str(first), "--out", str(out), "--quiet", "--workers", "1"]) == 130
     second = _write_yaml(tmp_path / "b.yaml", _merge(TINY, {"sea_states": {"base_seed": 7}}))
     capsys.readouterr()
-    assert generate.main(["--config", str(second), "--out", str(out), "--quiet"]) == 2
+    assert generate.main(["--config", str(second), "--out", str(out), "--quiet", "--workers", "1"]) == 2
     err = capsys.readouterr().err
     assert "generator config key sea_states.base_seed is 0 there, 7 now" in err and err.count("\n") == 1
     assert generate.main(["--config", str(first), "--out", str(out), "--quiet", "--batch-size", "4"]) == 2
@@ -332,28 +355,68 @@ def test_existing_output_needs_overwrite(tmp_path, capsys, tiny_reference):
     out = tmp_path / "tiny.h5"
     out.write_bytes(tiny_reference.read_bytes())
     config_path = _write_yaml(tmp_path / "tiny.yaml", TINY)
-    assert generate.main(["--config", str(config_path), "--out", str(out), "--quiet"]) == 2
+    assert generate.main(["--config", str(config_path), "--out", str(out), "--quiet", "--workers", "1"]) == 2
     assert "already exists; pass --overwrite" in capsys.readouterr().err
     with pytest.raises(StoreError, match="already exists"):
         generate_dataset(config_path, out, progress=False)
 
 
+def _diverge_at_levels(monkeypatch, victim, levels):
+    """Make ``simulate`` report ``victim`` as diverged (at t = 12.5 s) at the given stabilisation levels.
+
+    The level of a call is read off its spectral filter (None: level 0, then decreasing cutoffs).
+    """
+    real_simulate = generate.simulate
+    victim_eta0, _ = generate.linear_sea_state(
+        victim.peak_wavelength, victim.steepness, nx=64, dx=10.0, depth=500.0, seed=victim.seed
+    )
+    cutoffs = []
+
+    def diverge_victim(eta0, phis0, **kwargs):
+        run = real_simulate(eta0, phis0, **kwargs)
+        spectral_filter = kwargs.get("spectral_filter")
+        if spectral_filter is not None and spectral_filter.cutoff not in cutoffs:
+            cutoffs.append(spectral_filter.cutoff)
+        level = 0 if spectral_filter is None else 1 + sorted(cutoffs, reverse=True).index(spectral_filter.cutoff)
+        matches = [i for i in range(eta0.shape[0]) if torch.allclose(eta0[i], victim_eta0)]
+        if matches and level in levels:
+            run.diverged[matches] = True
+            run.divergence_time[matches] = 12.5
+            run.eta[matches] = math.nan
+        return run
+
+    monkeypatch.setattr(generate, "simulate", diverge_victim)
+
+
+def test_diverged_sample_is_stabilised_and_recorded(tmp_path, monkeypatch, tiny_config, tiny_reference):
+    samples = plan_samples(tiny_config)
+    victim = samples[5]
+    _diverge_at_levels(monkeypatch, victim, levels={0})
+    out = tmp_path / "tiny.h5"
+    report = generate_dataset(tiny_config, out, progress=False)
+    assert report.n_written == 8 and not report.dropped
+    store, reference = WaveStore(out), WaveStore(tiny_reference)
+    expected_levels = np.zeros(8, dtype=np.int8)
+    expected_levels[victim.index] = 1
+    np.testing.assert_array_equal(store.stabilization_level, expected_levels)
+    np.testing.assert_array_equal(reference.stabilization_level, np.zeros(8, dtype=np.int8))
+    assert store.energy_removed[victim.index] > 0
+    assert np.all(np.delete(store.energy_removed, victim.index) == 0)
+    for i in range(8):
+        ours, theirs = store.read(i, "eta")["eta"], reference.read(i, "eta")["eta"]
+        if i == victim.index:
+            # the filtered re-run differs from the all-mode run (on this tiny grid the largest
+            # wavenumber is only 7 k_p, so the filter reaches into the spectral tail)
+            assert 0 < np.abs(ours - theirs).max() < 0.15 * np.abs(theirs).max()
+        else:
+            # every other sample, its batch partner included, is the all-mode run bit for bit
+            np.testing.assert_array_equal(ours, theirs)
+
+
 def test_diverged_samples_are_dropped_and_reported(tmp_path, monkeypatch, capsys, tiny_config, tiny_reference):
     samples = plan_samples(tiny_config)
     victim = samples[5]
-    real_simulate = generate.simulate
-
-    def diverge_victim(eta0, phis0, **kwargs):
-        # the victim's initial sea is recognised by its own (unbatched) linear sea state
-        victim_eta0, _ = generate.linear_sea_state(
-            victim.peak_wavelength, victim.steepness, nx=64, dx=10.0, depth=500.0, seed=victim.seed
-        )
-        matches = [i for i in range(eta0.shape[0]) if torch.allclose(eta0[i], victim_eta0)]
-        if matches:
-            raise SimulationDiverged(matches, 12.5)
-        return real_simulate(eta0, phis0, **kwargs)
-
-    monkeypatch.setattr(generate, "simulate", diverge_victim)
+    _diverge_at_levels(monkeypatch, victim, levels=set(range(9)))
     out = tmp_path / "tiny.h5"
     report = generate_dataset(tiny_config, out, progress=True)
     assert [s.index for s, _ in report.dropped] == [victim.index]
@@ -363,6 +426,8 @@ def test_diverged_samples_are_dropped_and_reported(tmp_path, monkeypatch, capsys
     assert len(store) == 7 and victim.seed not in store.metadata.seed
     kept = [s.index for s in samples if s.index != victim.index]
     np.testing.assert_array_equal(store.metadata.split, reference.metadata.split[kept])
+    levels = tiny_config.physics.stabilization_levels(tiny_config.grid, 150.0)
+    assert levels == 3
     with h5py.File(out, "r") as file:
         record = json.loads(file.attrs["dropped_samples"])
     assert record == [
@@ -370,17 +435,70 @@ def test_diverged_samples_are_dropped_and_reported(tmp_path, monkeypatch, capsys
             "peak_wavelength": 150.0,
             "steepness": victim.steepness,
             "seed": victim.seed,
-            "reason": "simulation diverged at t = 12.50 s of simulated time (relaxation included)",
+            "reason": "simulation diverged at t = 12.50 s of simulated time (relaxation included), "
+            "also with stabilisation levels 1 to 3",
         }
     ]
-    # samples batched with the victim are integrated again without it
+    # the others of the victim's batch are untouched (the victim was frozen, not re-run around)
     partner = next(s for s in plan_batches(tiny_config, samples) if victim in s)
     for sample in partner:
         if sample is not victim:
             new_index = kept.index(sample.index)
-            np.testing.assert_allclose(
-                store.read(new_index, "eta")["eta"], reference.read(sample.index, "eta")["eta"], atol=1e-4
-            )
+            np.testing.assert_array_equal(store.read(new_index, "eta")["eta"], reference.read(sample.index, "eta")["eta"])
+    np.testing.assert_array_equal(store.stabilization_level, np.zeros(7, dtype=np.int8))
+
+
+def test_generated_samples_conserve_energy_untouched(tiny_reference):
+    # the tiny design is gentle (epsilon <= 0.08): no stabilisation acts and the energy of
+    # every sample is an invariant of its saved record
+    store = WaveStore(tiny_reference)
+    np.testing.assert_array_equal(store.stabilization_level, np.zeros(len(store), dtype=np.int8))
+    np.testing.assert_array_equal(store.energy_removed, np.zeros(len(store)))
+    assert np.all(store.energy_drift < 1e-3), store.energy_drift
+
+
+def test_future_record_continues_the_record(tmp_path, tiny_config, tiny_reference):
+    future = _merge(TINY, {"grid": {"future_horizon": 5.0}})
+    out = tmp_path / "future.h5"
+    generate_dataset(GenerationConfig.from_dict(future, "future"), out, progress=False)
+    longer = _merge(TINY, {"grid": {"n_steps_out": 50}})
+    longer_out = tmp_path / "longer.h5"
+    generate_dataset(GenerationConfig.from_dict(longer, "longer"), longer_out, progress=False)
+    store, reference, extended = WaveStore(out), WaveStore(tiny_reference), WaveStore(longer_out)
+    assert store.has_future and not reference.has_future
+    np.testing.assert_allclose(store.t_future, 20.0 + 0.5 * np.arange(10))
+    for i in range(len(store)):
+        sample = store.read(i)
+        assert sample["eta_future"].shape == (60, 10)
+        # the record is unchanged by simulating on, and the future is the continuation
+        np.testing.assert_array_equal(sample["eta"], reference.read(i, "eta")["eta"])
+        np.testing.assert_array_equal(sample["eta_future"], extended.read(i, "eta")["eta"][:, 40:])
+        np.testing.assert_array_equal(sample["phis_future"], extended.read(i, "phis")["phis"][:, 40:])
+
+
+def test_cli_uses_every_available_core_by_default(tmp_path, monkeypatch, tiny_config):
+    seen = []
+
+    def record_workers(config, jobs, workers, save):
+        seen.append(workers)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(generate, "_run_in_workers", record_workers)
+    monkeypatch.setattr(generate, "available_cores", lambda: 3)
+    config_path = _write_yaml(tmp_path / "tiny.yaml", TINY)
+    assert generate.main(["--config", str(config_path), "--out", str(tmp_path / "a.h5"), "--quiet"]) == 130
+    assert seen == [3]
+    assert generate.main(["--config", str(config_path), "--out", str(tmp_path / "b.h5"), "--workers", "0"]) == 2
+    assert not list(tmp_path.glob("b.h5*"))
+
+
+def test_stabilisation_disabled_drops_at_once(tmp_path, monkeypatch, tiny_config):
+    samples = plan_samples(tiny_config)
+    _diverge_at_levels(monkeypatch, samples[5], levels={0})
+    off = _merge(TINY, {"physics": {"stabilization": {"enabled": False}}})
+    report = generate_dataset(GenerationConfig.from_dict(off, "off"), tmp_path / "off.h5", progress=False)
+    assert [s.index for s, _ in report.dropped] == [5]
+    assert report.dropped[0][1] == "simulation diverged at t = 12.50 s of simulated time (relaxation included)"
 
 
 @pytest.mark.slow

@@ -158,7 +158,7 @@ def test_xarray_reads_the_store(tmp_path):
         np.testing.assert_allclose(dataset["x"].values, np.arange(NX) * 3.90625)
         store = WaveStore(path)
         np.testing.assert_array_equal(dataset["buoy_eta"].values[2], store.read(2, "buoy_eta")["buoy_eta"])
-        assert dataset.attrs["pinowave_schema"] == 1
+        assert dataset.attrs["pinowave_schema"] == 2
 
 
 def test_real_measurement_file_without_ground_truth(tmp_path):
@@ -366,8 +366,8 @@ def test_half_ground_truth_is_refused(store_path):
 
 def test_wrong_schema_version(store_path):
     with h5py.File(store_path, "r+") as file:
-        file.attrs["pinowave_schema"] = 2
-    with pytest.raises(StoreError, match="schema version 2, this pinowave reads version 1"):
+        file.attrs["pinowave_schema"] = 3
+    with pytest.raises(StoreError, match="schema version 3, this pinowave reads versions 1, 2"):
         WaveStore(store_path)
 
 
@@ -413,3 +413,126 @@ def test_corrupt_partial_file_is_reported(tmp_path):
     (tmp_path / "data.h5.part").write_bytes(b"\x89HDF\r\n\x1a\n" + b"\0" * 100)
     with pytest.raises(StoreError, match=r"data\.h5\.part: (not an HDF5 file|cannot be opened)"):
         WaveStoreWriter(tmp_path / "data.h5", _layout()).open()
+
+
+# ---------------------------------------------------------------- schema 2: future and stabilisation record
+
+
+def _future_layout(n=N_SAMPLES, n_future=4) -> StoreLayout:
+    from dataclasses import replace
+
+    base = _layout(n=n)
+    return replace(base, t_future=(NT + np.arange(n_future)) * 0.2, stabilization=True)
+
+
+def _future_fields(layout: StoreLayout, indices, seed=0) -> dict[str, np.ndarray]:
+    fields = _fields(layout, indices, seed)
+    fields["stabilization_level"] = np.asarray(indices) % 3
+    fields["energy_removed"] = np.asarray(indices) * 1e-3 + 1e-12
+    fields["energy_drift"] = np.asarray(indices) * 1e-4
+    return fields
+
+
+def test_future_record_and_stabilisation_round_trip(tmp_path):
+    layout = _future_layout()
+    path = tmp_path / "v2.h5"
+    with WaveStoreWriter(path, layout) as writer:
+        for start in range(0, N_SAMPLES, 2):
+            indices = np.arange(start, min(start + 2, N_SAMPLES))
+            writer.write(indices, **_future_fields(layout, indices, seed=start))
+        writer.finalize()
+    store = WaveStore(path)
+    assert store.has_future and store.fields[-5:] == (
+        "eta_future",
+        "phis_future",
+        "stabilization_level",
+        "energy_removed",
+        "energy_drift",
+    )
+    np.testing.assert_allclose(store.t_future, [NT * 0.2, (NT + 1) * 0.2, (NT + 2) * 0.2, (NT + 3) * 0.2])
+    sample = store.read(3)
+    assert sample["eta_future"].shape == sample["phis_future"].shape == (NX, 4)
+    assert sample["eta_future"].dtype == np.float32
+    np.testing.assert_array_equal(store.stabilization_level, np.arange(N_SAMPLES) % 3)
+    assert store.stabilization_level.dtype == np.int8 and store.energy_removed.dtype == np.float64
+    # float64 is kept exactly (a float32 cast would lose the 1e-12)
+    np.testing.assert_array_equal(store.energy_removed, np.arange(N_SAMPLES) * 1e-3 + 1e-12)
+    stacked = store.read_many([4, 1], ("stabilization_level", "eta_future"))
+    np.testing.assert_array_equal(stacked["stabilization_level"], [1, 1])
+    with h5py.File(path, "r") as file:
+        assert int(file.attrs["pinowave_schema"]) == 2
+    xr = pytest.importorskip("xarray")
+    with xr.open_dataset(path, engine="h5netcdf") as dataset:
+        assert dataset["eta_future"].dims == ("sample", "x", "t_future")
+        assert dataset["stabilization_level"].dims == ("sample",)
+        assert dataset["t_future"].attrs["units"] == "s"
+
+
+def test_compaction_keeps_the_stabilisation_record_with_its_samples(tmp_path):
+    layout = _future_layout()
+    path = tmp_path / "v2.h5"
+    with WaveStoreWriter(path, layout) as writer:
+        kept = [0, 2, 3]
+        writer.write(kept, **_future_fields(layout, kept))
+        writer.drop([1, 4], "simulation diverged")
+        writer.finalize()
+    store = WaveStore(path)
+    np.testing.assert_array_equal(store.stabilization_level, np.array(kept) % 3)
+    np.testing.assert_array_equal(store.energy_removed, np.array(kept) * 1e-3 + 1e-12)
+    assert store.read(2, "eta_future")["eta_future"].shape == (NX, 4)
+
+
+def test_version_1_file_still_reads(tmp_path):
+    path = tmp_path / "v1.h5"
+    _write(path, _layout())
+    with h5py.File(path, "r+") as file:
+        file.attrs["pinowave_schema"] = 1
+    store = WaveStore(path)
+    assert not store.has_future and store.t_future is None
+    assert store.stabilization_level is None and store.energy_removed is None and store.energy_drift is None
+    assert store.read(0, "eta")["eta"].shape == (NX, NT)
+
+
+def test_half_future_record_is_refused(tmp_path):
+    path = tmp_path / "v2.h5"
+    layout = _future_layout()
+    with WaveStoreWriter(path, layout) as writer:
+        writer.write(np.arange(N_SAMPLES), **_future_fields(layout, np.arange(N_SAMPLES)))
+        writer.finalize()
+    with h5py.File(path, "r+") as file:
+        del file["phis_future"]
+    with pytest.raises(StoreError, match="field 'phis_future' is missing"):
+        WaveStore(path)
+
+
+def test_future_without_ground_truth_is_refused(tmp_path):
+    from dataclasses import replace
+
+    layout = replace(_layout(ground_truth=False), t_future=np.array([NT * 0.2]))
+    with pytest.raises(StoreError, match="future record .* needs the ground truth"):
+        WaveStoreWriter(tmp_path / "x.h5", layout)
+    assert not list(tmp_path.iterdir())
+
+
+def test_datamodule_reads_version_1_and_future_files_alike(tmp_path):
+    from pinowave.data.datamodule import WaveDataModule
+
+    v1, v2 = tmp_path / "v1.h5", tmp_path / "v2.h5"
+    _write(v1, _layout())
+    with h5py.File(v1, "r+") as file:
+        file.attrs["pinowave_schema"] = 1
+    layout = _future_layout()
+    with WaveStoreWriter(v2, layout) as writer:
+        for start in range(0, N_SAMPLES, 2):
+            indices = np.arange(start, min(start + 2, N_SAMPLES))
+            writer.write(indices, **_future_fields(layout, indices, seed=start))
+        writer.finalize()
+    batches = []
+    for path in (v1, v2):
+        data = WaveDataModule(str(path), case="buoy", batch_size=2)
+        data.setup("fit")
+        batches.append(next(iter(data.train_dataloader())))
+    assert batches[0].keys() == batches[1].keys()
+    for key, value in batches[0].items():
+        if hasattr(value, "shape"):
+            assert value.shape == batches[1][key].shape, key

@@ -8,6 +8,7 @@ grid:
   saved_points: 500       # first 500 points saved: 1953 m, not periodic (like real data)
   dt_out: 0.2             # s
   n_steps_out: 500        # 100 s record
+  future_horizon: 100.0   # s simulated and saved after the record (eta_future, phis_future): forecast truth
 depth: 500.0              # m (authors' code; effectively deep for 100-200 m waves)
 spectrum:
   gamma: 3.3
@@ -24,7 +25,13 @@ physics:
   relaxation_periods: 20.0
   ramp_periods: 5.0       # Dommermuth ramp time constant T_a in Tp (our choice: "a few Tp")
   dt: null                # HOSM's default step (1/20 of the shortest kept wave's period)
-  max_wavenumber_factor: 8.0   # low-pass k <= 8 k_p (our choice): stable steep seas, faster
+  max_wavenumber_factor: null  # all modes: a low-pass changes the energetic waves' dynamics (docs/physics.md)
+  stabilization:          # only for a sample that diverges with all modes (docs/physics.md, "Steep seas")
+    enabled: true
+    filter_strength: 36.0 # Hou & Li (2007): exp(-36 (k / k_n)^36) after every step
+    filter_order: 36.0
+    levels: 3             # k_1 = grid's largest wavenumber, k_(n+1) = cutoff_ratio k_n
+    cutoff_ratio: 0.7
 sensors:
   n_buoys: 5              # indices 125, 187, 249, 311, 374 (x = 488.3 ... 1460.9 m)
   buoy_positions: null
@@ -41,5 +48,5 @@ split:
   test: 0.2
   seed: 0
 batch_size: 16
-dtype: float64
+dtype: float32           # all-mode float32 agrees with float64 to SSP 3e-4..1.1e-3 at eps 0.13 (docs/physics.md) at half the cost
 device: cpu

@@ -9,6 +9,7 @@ grid:
   saved_points: 244
   dt_out: 0.4
   n_steps_out: 244
+  future_horizon: 40.0    # s of forecast truth after the record (100 steps)
 depth: 500.0
 sea_states:
   peak_wavelengths: [120.0, 160.0, 200.0]   # >= 15 points per wavelength
@@ -20,7 +21,7 @@ physics:
   truncation: consistent
   relaxation_periods: 20.0
   ramp_periods: 5.0
-  max_wavenumber_factor: 8.0
+  max_wavenumber_factor: null   # all modes; a diverging steep sample gets the stabilisation filter
   dt: 0.2                 # coarser than the default (omega_max dt = 0.4 instead of 0.31): quick, SSP error ~1e-3
 sensors:
   n_buoys: 5

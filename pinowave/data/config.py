@@ -58,6 +58,9 @@ class GridConfig:
         saved_points: Points saved, the first ``saved_points`` of the domain (not periodic).
         dt_out: Saved time step [s].
         n_steps_out: Saved time steps (record length n_steps_out * dt_out).
+        future_horizon: Seconds simulated and saved after the record (``eta_future``,
+            ``phis_future``, the ground truth a forecast is scored against), a multiple of
+            ``dt_out``; 0 for none.
     """
 
     domain_length: float = 2000.0
@@ -65,11 +68,17 @@ class GridConfig:
     saved_points: int = 500
     dt_out: float = 0.2
     n_steps_out: int = 500
+    future_horizon: float = 0.0
 
     @property
     def dx(self) -> float:
         """Grid spacing [m]."""
         return self.domain_length / self.n_points
+
+    @property
+    def n_steps_future(self) -> int:
+        """Saved steps of the future record, future_horizon / dt_out (validated config)."""
+        return round(self.future_horizon / self.dt_out)
 
 
 @dataclass(frozen=True)
@@ -98,6 +107,52 @@ class SeaStatesConfig:
     base_seed: int = 0
 
 
+MAX_FILTER_STRENGTH: float = 700.0
+"""Largest filter strength alpha: exp(-700) is still a normal float64, beyond it the filter
+is a sharp cutoff and alpha means nothing more."""
+
+MAX_FILTER_ORDER: float = 100.0
+MAX_STABILIZATION_LEVELS: int = 8
+LOWEST_FILTER_CUTOFF_KP: float = 3.0
+"""The strongest stabilisation level must keep every wave up to this many k_p (the energetic
+waves and their second-order bound harmonics)."""
+
+
+@dataclass(frozen=True)
+class StabilizationConfig:
+    """Per-sample fallback for steep seas that diverge with all modes (docs/physics.md).
+
+    A sample is first simulated without any filter; only if it diverges is it simulated
+    again from t = 0 at level 1, with the Hou & Li (2007) filter
+    exp(-filter_strength (k / k_1)^filter_order) applied to every mode after each step,
+    k_1 = the largest simulated wavenumber; if it diverges again, at level 2 with
+    k_2 = cutoff_ratio k_1, and so on up to ``levels``. A sample that still diverges is
+    dropped. The file records each sample's level (0: untouched) and the energy the filter
+    removed.
+
+    Attributes:
+        enabled: false: a diverging sample is dropped at once (no fallback).
+        filter_strength: alpha, in (0, 700] (Hou & Li: 36).
+        filter_order: p, in [2, 100] (Hou & Li: 36).
+        levels: Most escalation levels, 1 .. 8; a level whose cutoff would fall below
+            3 k_p of the sea state is not used (:meth:`PhysicsConfig.stabilization_levels`).
+        cutoff_ratio: k_{n+1} / k_n, in (0, 1).
+        energy_tolerance: A run that does not diverge but whose wave energy over the saved
+            record (and future) changes by more than this fraction of its value at the
+            record's start is treated as diverging (a slow blow-up; the Hamiltonian of the
+            all-mode run is an invariant after the ramp); at levels >= 1 only a growth counts
+            (the filter removes energy). In (0, 1], or null to check divergence only. The
+            energy is the 8th-order series evaluated without aliasing (docs/physics.md).
+    """
+
+    enabled: bool = True
+    filter_strength: float = 36.0
+    filter_order: float = 36.0
+    levels: int = 3
+    cutoff_ratio: float = 0.7
+    energy_tolerance: float | None = 0.01
+
+
 @dataclass(frozen=True)
 class PhysicsConfig:
     """HOSM settings.
@@ -111,11 +166,12 @@ class PhysicsConfig:
         dt: Largest internal HOSM time step [s], or None for the solver's default (1/20 of
             the period of the shortest kept wave); the solver shortens it to divide
             ``grid.dt_out``, so a given value must divide ``grid.dt_out``.
-        max_wavenumber_factor: Low-pass cutoff of the simulation, k <= factor * k_p (None:
-            every mode of the grid). Without it, steep seas on the paper grid diverge often
-            (epsilon = 0.13, Lp = 200 m: 13 of 16 samples); 8 k_p keeps the bound harmonics
-            up to order 4 and most of the spectrum's tail, and makes steps larger and FFTs
-            smaller. It changes the fields (docs/generate.md), so it is part of the config.
+        max_wavenumber_factor: Optional low-pass of every simulation, k <= factor * k_p
+            (None, the default: every mode of the grid). It changes how the energetic waves
+            evolve (at 8 k_p, SSP 4e-2 below 5 k_p against the all-mode run after 100 s at
+            epsilon = 0.1), so the default keeps all modes and stabilises only the samples
+            that diverge (``stabilization``).
+        stabilization: The per-sample fallback for diverging steep seas.
     """
 
     order: int = 4
@@ -123,7 +179,33 @@ class PhysicsConfig:
     relaxation_periods: float = 20.0
     ramp_periods: float = 5.0
     dt: float | None = None
-    max_wavenumber_factor: float | None = 8.0
+    max_wavenumber_factor: float | None = None
+    stabilization: StabilizationConfig = field(default_factory=StabilizationConfig)
+
+    def simulated_wavenumber(self, grid: GridConfig, peak_wavelength: float) -> float:
+        """Largest wavenumber the simulation keeps [rad/m]: the grid's last mode below
+        Nyquist, or the last one below ``max_wavenumber_factor`` k_p."""
+        highest_mode = (grid.n_points + 1) // 2 - 1
+        if self.max_wavenumber_factor is not None:
+            cutoff = self.max_wavenumber_factor * 2 * math.pi / peak_wavelength
+            highest_mode = min(highest_mode, math.floor(cutoff * grid.domain_length / (2 * math.pi) + 1e-9))
+        return 2 * math.pi * highest_mode / grid.domain_length
+
+    def stabilization_levels(self, grid: GridConfig, peak_wavelength: float) -> int:
+        """Stabilisation levels available to a sea of peak wavelength Lp (0: none, drop on divergence).
+
+        Level n filters at k_n = cutoff_ratio^(n - 1) k_1; only levels with k_n >= 3 k_p
+        are used, so the filter never reaches the energetic waves and their second-order
+        bound harmonics.
+        """
+        stabilization = self.stabilization
+        if not stabilization.enabled:
+            return 0
+        top = self.simulated_wavenumber(grid, peak_wavelength)
+        floor = LOWEST_FILTER_CUTOFF_KP * 2 * math.pi / peak_wavelength
+        return sum(
+            1 for level in range(1, stabilization.levels + 1) if top * stabilization.cutoff_ratio ** (level - 1) >= floor
+        )
 
 
 @dataclass(frozen=True)
@@ -295,6 +377,13 @@ class GenerationConfig:
             fail("grid.saved_points", grid.saved_points, f"more than grid.n_points = {grid.n_points}")
         _positive(fail, "grid.dt_out", grid.dt_out)
         _int_at_least(fail, "grid.n_steps_out", grid.n_steps_out, 2)
+        _non_negative(fail, "grid.future_horizon", grid.future_horizon)
+        if grid.future_horizon > 0 and not _is_multiple(grid.future_horizon, grid.dt_out):
+            fail(
+                "grid.future_horizon",
+                grid.future_horizon,
+                f"cannot be saved: not a multiple of the output step grid.dt_out = {grid.dt_out:g} s",
+            )
         if (
             not (isinstance(self.depth, (int, float)) and not isinstance(self.depth, bool))
             or math.isnan(self.depth)
@@ -351,6 +440,26 @@ class GenerationConfig:
             fail(
                 "physics.max_wavenumber_factor", factor, "must be a number > 1 (the cutoff must keep the peak) or null"
             )
+        stabilization = physics.stabilization
+        if not isinstance(stabilization.enabled, bool):
+            fail("physics.stabilization.enabled", stabilization.enabled, "expected true or false")
+        for key, low, high, low_open in (
+            ("filter_strength", 0.0, MAX_FILTER_STRENGTH, True),
+            ("filter_order", 2.0, MAX_FILTER_ORDER, False),
+            ("cutoff_ratio", 0.0, 1.0, True),
+        ):
+            value = getattr(stabilization, key)
+            inside = _is_number(value) and math.isfinite(value) and (low < value if low_open else low <= value)
+            if not inside or not (value < high if key == "cutoff_ratio" else value <= high):
+                interval = f"{'(' if low_open else '['}{low:g}, {high:g}{')' if key == 'cutoff_ratio' else ']'}"
+                fail(f"physics.stabilization.{key}", value, f"must lie in {interval}")
+        tolerance = stabilization.energy_tolerance
+        if tolerance is not None and (not _is_number(tolerance) or not 0 < tolerance <= 1):
+            fail("physics.stabilization.energy_tolerance", tolerance, "must lie in (0, 1] or be null")
+        if isinstance(stabilization.levels, bool) or not isinstance(stabilization.levels, int) or not (
+            1 <= stabilization.levels <= MAX_STABILIZATION_LEVELS
+        ):
+            fail("physics.stabilization.levels", stabilization.levels, f"must be an integer in [1, {MAX_STABILIZATION_LEVELS}]")
         if physics.dt is not None:
             _positive(fail, "physics.dt", physics.dt)
             if not _is_multiple(grid.dt_out, physics.dt):

@@ -52,7 +52,7 @@ from pinowave.data.store import (
 )
 from pinowave.physics.constants import PhysicsInputError
 from pinowave.physics.dispersion import angular_frequency
-from pinowave.physics.hosm import SimulationDiverged, simulate
+from pinowave.physics.hosm import SpectralFilter, simulate, wave_energy
 from pinowave.physics.spectral import spectral_derivative
 from pinowave.physics.spectrum import linear_sea_state
 from pinowave.sensors import buoy_series, radar_snapshots, snapshot_stride
@@ -242,6 +242,10 @@ def store_layout(config: GenerationConfig, samples: Sequence[PlannedSample]) -> 
         ground_truth=True,
         source="pinowave HOSM",
         generator_config=config.to_json(),
+        t_future=(grid_config.n_steps_out + np.arange(grid_config.n_steps_future)) * grid_config.dt_out
+        if grid_config.n_steps_future
+        else None,
+        stabilization=True,
     )
 
 
@@ -250,24 +254,97 @@ def peak_period(peak_wavelength: float, depth: float) -> float:
     return 2 * math.pi / angular_frequency(2 * math.pi / peak_wavelength, depth)
 
 
+def stabilization_filter(config: GenerationConfig, peak_wavelength: float, level: int) -> SpectralFilter | None:
+    """The spectral filter of stabilisation ``level`` (0: none) for a sea of peak wavelength Lp.
+
+    Level n >= 1 filters with exp(-alpha (k / k_n)^p), k_1 the largest simulated wavenumber
+    and k_n = cutoff_ratio^(n - 1) k_1 (docs/physics.md, "Steep seas").
+    """
+    if level == 0:
+        return None
+    stabilization = config.physics.stabilization
+    top = config.physics.simulated_wavenumber(config.grid, peak_wavelength)
+    return SpectralFilter(
+        cutoff=top * stabilization.cutoff_ratio ** (level - 1),
+        strength=stabilization.filter_strength,
+        order=stabilization.filter_order,
+    )
+
+
+ENERGY_SERIES_ORDER: int = 8
+"""Order of the HOSM series with which the generator measures wave energy (dealiased): at
+epsilon = 0.1 on the paper grid the measured drift of an all-mode run still falls from
+order 6 to 8 to 10 (1.2e-3, 7.3e-4, 2.1e-4), so a low order would blame the run for the
+measure's own error (docs/physics.md)."""
+
+ENERGY_CHECK_INTERVAL: float = 1.0
+"""Seconds between the saved times at which the energy is measured."""
+
+
+def energy_drift(
+    eta: torch.Tensor, phis: torch.Tensor, *, dx: float, depth: float, stride: int, growth_only: bool = False
+) -> torch.Tensor:
+    """Largest relative change of the wave energy over a run's saved times.
+
+    Args:
+        eta: Periodic elevation [m], ``(b, nx, nt)``.
+        phis: Surface potential [m^2/s], same shape.
+        dx: Grid spacing [m].
+        depth: Water depth [m].
+        stride: Measure every ``stride``-th time (the first one included).
+        growth_only: Count only increases (for filtered runs, which lose energy by design).
+
+    Returns:
+        float64 ``(b,)``: max_t (E(t) - E(t_0)) / E(t_0), in absolute value unless
+        ``growth_only``; E from the dealiased series of order ``ENERGY_SERIES_ORDER``
+        (``physics.hosm.wave_energy``), evaluated in float64.
+    """
+    times = torch.arange(0, eta.shape[-1], stride, device=eta.device)
+    eta, phis = eta[..., times].double(), phis[..., times].double()
+    # bounded memory: the padded series of order 8 makes ~30 temporaries of b x chunk x n_pad
+    chunk = max(1, 2**20 // (eta.shape[0] * eta.shape[1] * (ENERGY_SERIES_ORDER + 4) // 2))
+    energy = torch.cat(
+        [
+            wave_energy(
+                eta[..., i : i + chunk],
+                phis[..., i : i + chunk],
+                dx=dx,
+                depth=depth,
+                order=ENERGY_SERIES_ORDER,
+                dim=-2,
+                dealias=True,
+            )
+            for i in range(0, eta.shape[-1], chunk)
+        ],
+        dim=-1,
+    )
+    change = (energy - energy[:, :1]) / energy[:, :1]
+    return (change if growth_only else change.abs()).amax(dim=-1).cpu()
+
+
 def simulate_samples(
     config: GenerationConfig,
     samples: Sequence[PlannedSample],
     on_progress: Callable[[float], None] | None = None,
-) -> dict[str, np.ndarray]:
-    """Simulate one batch of samples of the same Lp and measure them.
+    level: int = 0,
+) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray]:
+    """Simulate one batch of samples of the same Lp at one stabilisation level and measure them.
 
     Args:
         config: A validated config.
         samples: Samples sharing ``peak_wavelength``.
         on_progress: Called with the fraction of the simulated time done, after each step.
+        level: Stabilisation level (0: all modes, no filter; see :func:`stabilization_filter`).
 
     Returns:
-        The store fields for the batch, float32 numpy arrays with a leading batch axis.
-
-    Raises:
-        SimulationDiverged: From ``simulate``, with the batch positions that blew up; also
-            raised here for a sample whose fields are not finite.
+        ``(fields, diverged, divergence_time, energy_removed)``: the store fields of the
+        batch (float32 numpy arrays with a leading batch axis; zeros for diverged samples,
+        whose rows the caller discards) plus ``energy_drift`` (float64 ``(b,)``, see
+        :func:`energy_drift`), a bool ``(b,)`` mask of the samples that diverged,
+        their divergence times [s of simulated time, relaxation included] (NaN for the
+        others) and the energy the filter removed relative to the initial energy ``(b,)``.
+        A diverged sample is frozen by ``simulate``, so the others are exactly what they
+        would be without it.
     """
     grid = config.grid
     device = torch.device(config.device)
@@ -289,9 +366,10 @@ def simulate_samples(
     tp = peak_period(lp, config.depth)
     cutoff = config.physics.max_wavenumber_factor
     relaxation = config.physics.relaxation_periods * tp
-    t_out = relaxation + grid.dt_out * torch.arange(grid.n_steps_out, dtype=torch.float64)
+    n_record, n_future = grid.n_steps_out, grid.n_steps_future
+    t_out = relaxation + grid.dt_out * torch.arange(n_record + n_future, dtype=torch.float64)
     end_time = float(t_out[-1])
-    eta, phis = simulate(
+    run = simulate(
         eta0,
         phis0,
         dx=grid.dx,
@@ -303,17 +381,43 @@ def simulate_samples(
         dt=config.physics.dt,
         on_step=None if on_progress is None else lambda t: on_progress(t / end_time),
         max_wavenumber=None if cutoff is None else cutoff * 2 * math.pi / lp,
+        spectral_filter=stabilization_filter(config, lp, level),
+        report=True,
     )
-    finite = torch.isfinite(eta).flatten(1).all(dim=1) & torch.isfinite(phis).flatten(1).all(dim=1)
-    if not bool(finite.all()):
-        raise SimulationDiverged(torch.nonzero(~finite).flatten().tolist(), float("nan"))
+    eta, phis = run.eta, run.phis
+    diverged = run.diverged.numpy().copy()
+    divergence_time = run.divergence_time.numpy().copy()
+    # a sample that stayed below the energy threshold but still produced non-finite values
+    finite = (torch.isfinite(eta).flatten(1).all(dim=1) & torch.isfinite(phis).flatten(1).all(dim=1)).cpu().numpy()
+    diverged |= ~finite
+    # Diverged rows are NaN; zero them so that the measurements below stay finite (discarded).
+    bad = torch.as_tensor(diverged, device=eta.device)
+    eta, phis = eta.masked_fill(bad[:, None, None], 0.0), phis.masked_fill(bad[:, None, None], 0.0)
+    drift = energy_drift(
+        eta,
+        phis,
+        dx=grid.dx,
+        depth=config.depth,
+        stride=max(1, round(ENERGY_CHECK_INTERVAL / grid.dt_out)),
+        growth_only=level > 0,
+    ).numpy()
+    drift[diverged] = math.nan
+    tolerance = config.physics.stabilization.energy_tolerance
+    if tolerance is not None:
+        # a slow blow-up: the run has not diverged yet, but its invariant is gone
+        diverged |= drift > tolerance
+    window = slice(0, grid.saved_points)
+    fields: dict[str, torch.Tensor] = {}
+    if n_future:
+        fields["eta_future"] = eta[..., window, n_record:]
+        fields["phis_future"] = phis[..., window, n_record:]
+    eta, phis = eta[..., :n_record], phis[..., :n_record]
     # The simulated field is periodic, so its spectral slope is exact (no taper needed); the
     # radar sees the true surface slope, also at the edges of the saved window.
     slope = spectral_derivative(eta, grid.dx, dim=-2)
-    window = slice(0, grid.saved_points)
     eta, phis, slope = eta[..., window, :], phis[..., window, :], slope[..., window, :]
     buoys = torch.as_tensor(config.buoy_grid_indices(), device=device)
-    fields = {"buoy_eta": buoy_series(eta, buoys), "eta": eta, "phis": phis}
+    fields.update(buoy_eta=buoy_series(eta, buoys), eta=eta, phis=phis)
     radar = config.sensors.radar
     if radar.enabled:
         x = torch.arange(grid.saved_points, dtype=dtype, device=device) * grid.dx
@@ -338,25 +442,27 @@ def simulate_samples(
                 for i, sample in enumerate(samples)
             ]
         )
-    return {name: values.detach().to("cpu", torch.float32).numpy() for name, values in fields.items()}
+    arrays = {name: values.detach().to("cpu", torch.float32).numpy() for name, values in fields.items()}
+    arrays["energy_drift"] = drift
+    return arrays, diverged, divergence_time, run.energy_removed.numpy().copy()
 
 
-def _divergence_reason(error: SimulationDiverged) -> str:
-    t = getattr(error, "time", None)
-    if isinstance(t, (int, float)) and math.isfinite(t):
-        return f"simulation diverged at t = {t:.2f} s of simulated time (relaxation included)"
-    return "simulation diverged (non-finite fields)"
-
-
-def _diverged_positions(error: SimulationDiverged, batch_size: int) -> list[int]:
-    positions = sorted({int(i) for i in getattr(error, "sample_indices", [])})
-    # a batch-level blow-up without indices: drop the whole batch rather than loop forever
-    return [p for p in positions if 0 <= p < batch_size] or list(range(batch_size))
+def _divergence_reason(time_s: float, drift: float, level: int) -> str:
+    tried = f", also with stabilisation levels 1 to {level}" if level > 0 else ""
+    if math.isfinite(time_s):
+        return f"simulation diverged at t = {time_s:.2f} s of simulated time (relaxation included){tried}"
+    if math.isfinite(drift):
+        return f"wave energy changed by {drift:.2g} over the saved record (a slow blow-up){tried}"
+    return f"simulation diverged (non-finite fields){tried}"
 
 
 @dataclass
 class _BatchResult:
-    """Outcome of one batch: the samples that made it with their fields, and the dropped ones."""
+    """Outcome of one batch: the samples that made it with their fields, and the dropped ones.
+
+    ``fields`` includes ``stabilization_level`` (int8) and ``energy_removed`` (float64), one
+    value per kept sample, in the order of ``kept``.
+    """
 
     kept: list[PlannedSample]
     fields: dict[str, np.ndarray] | None
@@ -366,18 +472,42 @@ class _BatchResult:
 def _run_batch(
     config: GenerationConfig, batch: list[PlannedSample], on_progress: Callable[[float], None] | None = None
 ) -> _BatchResult:
-    """Simulate a batch; on divergence drop the culprits and integrate the rest again."""
+    """Simulate a batch with all modes; give each diverged sample the next stabilisation level.
+
+    Samples that survive a level are final; only the diverged ones are integrated again
+    (from t = 0, with the next filter), so a sample the all-mode run survives is exactly
+    the all-mode run of its batch. A sample that diverges at the last level (or at level 0
+    with the stabilisation disabled) is dropped.
+    """
+    last_level = config.physics.stabilization_levels(config.grid, batch[0].peak_wavelength)
     pending = list(batch)
+    kept: list[PlannedSample] = []
+    parts: list[dict[str, np.ndarray]] = []
     dropped: list[tuple[PlannedSample, str]] = []
-    while pending:
-        try:
-            return _BatchResult(pending, simulate_samples(config, pending, on_progress), dropped)
-        except SimulationDiverged as error:
-            reason = _divergence_reason(error)
-            positions = set(_diverged_positions(error, len(pending)))
-            dropped.extend((s, reason) for p, s in enumerate(pending) if p in positions)
-            pending = [s for p, s in enumerate(pending) if p not in positions]
-    return _BatchResult([], None, dropped)
+    for level in range(last_level + 1):
+        fields, diverged, divergence_time, energy_removed = simulate_samples(
+            config, pending, on_progress if level == 0 else None, level
+        )
+        survivors = np.flatnonzero(~diverged)
+        if survivors.size:
+            part = {name: values[survivors] for name, values in fields.items()}
+            part["stabilization_level"] = np.full(survivors.size, level, dtype=np.int8)
+            part["energy_removed"] = energy_removed[survivors].astype(np.float64)
+            parts.append(part)
+            kept.extend(pending[i] for i in survivors)
+        failed = np.flatnonzero(diverged)
+        if level == last_level:
+            dropped.extend(
+                (pending[i], _divergence_reason(float(divergence_time[i]), float(fields["energy_drift"][i]), level))
+                for i in failed
+            )
+        pending = [pending[i] for i in failed]
+        if not pending:
+            break
+    if not kept:
+        return _BatchResult([], None, dropped)
+    merged = {name: np.concatenate([part[name] for part in parts]) for name in parts[0]}
+    return _BatchResult(kept, merged, dropped)
 
 
 class WorkerError(RuntimeError):
@@ -447,6 +577,14 @@ def _run_in_workers(
             process.join()
 
 
+def available_cores() -> int:
+    """CPU cores this process may run on: the affinity mask where the OS has one, else os.cpu_count()."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except (AttributeError, OSError):
+        return max(1, os.cpu_count() or 1)
+
+
 def load_config(config: GenerationConfig | str | os.PathLike[str]) -> GenerationConfig:
     """A config object, a YAML path, or the name of a shipped config (``paper``, ``quickstart``)."""
     if isinstance(config, GenerationConfig):
@@ -465,7 +603,7 @@ def generate_dataset(
     *,
     overwrite: bool = False,
     progress: bool = True,
-    workers: int = 1,
+    workers: int | None = 1,
     threads: int | None = 1,
     stream: TextIO | None = None,
 ) -> GenerationReport:
@@ -478,8 +616,10 @@ def generate_dataset(
         overwrite: Replace an existing ``out`` (at the end) and restart a partial file.
         progress: Show a progress bar with ETA (rich) and a summary line.
         workers: Processes simulating batches in parallel, one torch thread each (CPU only;
-            1 = simulate in this process with torch's current thread setting). Small FFTs
-            gain little from intra-op threads, so on a CPU ``workers = cores`` is fastest.
+            1 = simulate in this process with torch's current thread setting; None = one per
+            available core on a CPU, 1 on a GPU, what ``pinowave generate`` does by default).
+            Small FFTs gain little from intra-op threads, so on a CPU ``workers = cores`` is
+            fastest.
             Results agree with a single-process run to rounding, not always bit for bit.
         threads: torch intra-op threads while a single-process CPU run simulates (restored
             afterwards); None keeps the current setting. One is the default because the
@@ -510,8 +650,10 @@ def generate_dataset(
     device = torch.device(config.device)
     if device.type == "cuda" and not torch.cuda.is_available():
         raise ConfigError(f"device = {config.device!r}: CUDA is not available on this machine")
+    if workers is None:
+        workers = available_cores() if device.type == "cpu" else 1
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
-        raise ConfigError(f"workers = {workers!r}: must be an integer >= 1")
+        raise ConfigError(f"workers = {workers!r}: must be an integer >= 1 or None")
     if threads is not None and (isinstance(threads, bool) or not isinstance(threads, int) or threads < 1):
         raise ConfigError(f"threads = {threads!r}: must be an integer >= 1 or None")
     if workers > 1 and device.type != "cpu":
@@ -615,7 +757,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--device", help="torch device, overrides the config (cpu, cuda, cuda:1)")
     parser.add_argument("--batch-size", type=int, help="samples integrated together, overrides the config")
     parser.add_argument(
-        "--workers", type=int, default=1, help="CPU processes simulating in parallel, one thread each (default 1)"
+        "--workers",
+        type=int,
+        default=None,
+        help="CPU processes simulating in parallel, one thread each (default: one per available core; 1 on a GPU)",
     )
     parser.add_argument(
         "--threads", type=int, default=1, help="torch threads of this process when --workers is 1 (default 1)"
@@ -652,6 +797,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             config = config.replace(**overrides)
         if args.threads < 1:
             raise ConfigError(f"--threads = {args.threads}: must be an integer >= 1")
+        if args.workers is not None and args.workers < 1:
+            raise ConfigError(f"--workers = {args.workers}: must be an integer >= 1")
         generate_dataset(
             config,
             args.out,
@@ -677,6 +824,7 @@ __all__ = [
     "GenerationReport",
     "PlannedSample",
     "WorkerError",
+    "available_cores",
     "generate_dataset",
     "load_config",
     "main",
@@ -685,6 +833,7 @@ __all__ = [
     "plan_samples",
     "sample_seeds",
     "simulate_samples",
+    "stabilization_filter",
     "store_layout",
     "stratified_split",
 ]

@@ -41,16 +41,36 @@ from typing import Any
 import h5py
 import numpy as np
 
-SCHEMA_VERSION: int = 1
-"""Value of the root attribute ``pinowave_schema`` this module writes and reads."""
+SCHEMA_VERSION: int = 2
+"""Value of the root attribute ``pinowave_schema`` this module writes."""
+
+READABLE_SCHEMA_VERSIONS: tuple[int, ...] = (1, 2)
+"""Versions this module reads. Version 2 added the optional future record (``t_future``,
+``eta_future``, ``phis_future``) and the per-sample stabilisation record
+(``stabilization_level``, ``energy_removed``); a version-1 file is a version-2 file without
+them."""
 
 GRAVITY_ATTRIBUTE: float = 9.81
 
 SPLIT_CODES: dict[str, int] = {"train": 0, "val": 1, "test": 2}
 """Split names and their codes in the ``split`` variable."""
 
-FIELD_NAMES: tuple[str, ...] = ("buoy_eta", "radar_intensity", "calibration_eta", "eta", "phis")
+FIELD_NAMES: tuple[str, ...] = (
+    "buoy_eta",
+    "radar_intensity",
+    "calibration_eta",
+    "eta",
+    "phis",
+    "eta_future",
+    "phis_future",
+    "stabilization_level",
+    "energy_removed",
+    "energy_drift",
+)
 """Per-sample arrays a store may hold."""
+
+FUTURE_FIELDS: tuple[str, ...] = ("eta_future", "phis_future")
+STABILIZATION_FIELDS: tuple[str, ...] = ("stabilization_level", "energy_removed", "energy_drift")
 
 CASE_FIELDS: dict[str, tuple[str, ...]] = {
     "buoy": ("buoy_eta",),
@@ -69,8 +89,35 @@ _FIELD_INFO: dict[str, tuple[tuple[str, ...], str, str]] = {
     "calibration_eta": (("sample", "t"), "m", "calibration buoy surface elevation time series"),
     "eta": (("sample", "x", "t"), "m", "surface elevation"),
     "phis": (("sample", "x", "t"), "m^2/s", "surface velocity potential"),
+    "eta_future": (("sample", "x", "t_future"), "m", "surface elevation after the record (forecast truth)"),
+    "phis_future": (("sample", "x", "t_future"), "m^2/s", "surface velocity potential after the record"),
+    "stabilization_level": (
+        ("sample",),
+        "1",
+        "HOSM stabilisation level that acted on the sample (0: none, all-mode run)",
+    ),
+    "energy_removed": (
+        ("sample",),
+        "1",
+        "wave energy removed by the stabilisation filter, relative to the initial energy",
+    ),
+    "energy_drift": (
+        ("sample",),
+        "1",
+        "largest relative change of the wave energy over the saved record and future",
+    ),
 }
-_DIMENSION_SIZE_NAMES = {"sample": "n_samples", "buoy": "n_buoys", "x": "nx", "t": "nt", "t_radar": "n_snapshots"}
+_FIELD_DTYPES: dict[str, type] = {"stabilization_level": np.int8, "energy_removed": np.float64, "energy_drift": np.float64}
+"""Fields that are not float32."""
+_FIELD_FILL: dict[str, Any] = {"stabilization_level": -1, "energy_removed": np.nan, "energy_drift": np.nan}
+_DIMENSION_SIZE_NAMES = {
+    "sample": "n_samples",
+    "buoy": "n_buoys",
+    "x": "nx",
+    "t": "nt",
+    "t_radar": "n_snapshots",
+    "t_future": "nt_future",
+}
 
 
 class StoreError(ValueError):
@@ -191,6 +238,10 @@ class StoreLayout:
         ground_truth: Whether the file holds ``eta`` and ``phis``.
         source: Free-text provenance ("pinowave HOSM" for generated data).
         generator_config: JSON of the generation config, None for real data.
+        t_future: Times [s] of the future record ``(nt_future,)`` (after ``grid.t``, same
+            step), or None for a file without ``eta_future`` and ``phis_future``.
+        stabilization: Whether the file records ``stabilization_level`` and
+            ``energy_removed`` per sample.
     """
 
     grid: Grid
@@ -201,6 +252,8 @@ class StoreLayout:
     ground_truth: bool = False
     source: str = "pinowave HOSM"
     generator_config: str | None = None
+    t_future: np.ndarray | None = None
+    stabilization: bool = False
 
     @property
     def n_samples(self) -> int:
@@ -216,6 +269,10 @@ class StoreLayout:
             present.update(("radar_intensity", "calibration_eta"))
         if self.ground_truth:
             present.update(("eta", "phis"))
+        if self.t_future is not None:
+            present.update(FUTURE_FIELDS)
+        if self.stabilization:
+            present.update(STABILIZATION_FIELDS)
         return tuple(name for name in FIELD_NAMES if name in present)
 
     def dimension_sizes(self) -> dict[str, int]:
@@ -224,6 +281,8 @@ class StoreLayout:
             sizes["buoy"] = int(self.buoy_index.shape[0])
         if self.radar is not None:
             sizes["t_radar"] = int(self.radar.t.shape[0])
+        if self.t_future is not None:
+            sizes["t_future"] = int(self.t_future.shape[0])
         return sizes
 
     def field_shape(self, name: str) -> tuple[int, ...]:
@@ -284,6 +343,15 @@ def validate_layout(layout: StoreLayout, where: str) -> None:
         radar_t = layout.radar.t
         if radar_t.ndim != 1 or radar_t.shape[0] < 1 or not np.all(np.diff(radar_t) > 0):
             raise StoreError(f"{where}: coordinate 't_radar' must be 1-D and increasing, got shape {radar_t.shape}")
+    if layout.t_future is not None:
+        future = layout.t_future
+        if not layout.ground_truth:
+            raise StoreError(f"{where}: a future record (t_future) needs the ground truth eta and phis")
+        if future.ndim != 1 or future.shape[0] < 1 or not np.all(np.isfinite(future)):
+            raise StoreError(f"{where}: coordinate 't_future' must be 1-D, finite, non-empty, got shape {future.shape}")
+        steps = np.diff(np.concatenate((grid.t[-1:], future)))
+        if not np.all(steps > 0) or np.ptp(steps) > _UNIFORM_GRID_RTOL * abs(steps[0]) * 10:
+            raise StoreError(f"{where}: coordinate 't_future' must continue 't' with the same uniform step")
     if layout.calibration_index is not None and not 0 <= layout.calibration_index < grid.nx:
         raise StoreError(f"{where}: calibration buoy index {layout.calibration_index} is outside [0, {grid.nx})")
     if layout.generator_config is not None:
@@ -322,6 +390,8 @@ def _create_file(file: h5py.File, layout: StoreLayout) -> None:
         scale("buoy", np.arange(sizes["buoy"], dtype=np.int64), "1", "buoy number")
     if layout.radar is not None:
         scale("t_radar", layout.radar.t.astype(np.float64), "s", "time of radar snapshot")
+    if layout.t_future is not None:
+        scale("t_future", layout.t_future.astype(np.float64), "s", "time after relaxation, after the record")
 
     def attach(dataset: h5py.Dataset, dims: Sequence[str]) -> None:
         for axis, dim in enumerate(dims):
@@ -345,7 +415,12 @@ def _create_file(file: h5py.File, layout: StoreLayout) -> None:
     for name in layout.fields:
         dims, units, long_name = _FIELD_INFO[name]
         shape = layout.field_shape(name)
-        dataset = file.create_dataset(name, shape=shape, dtype=np.float32, chunks=(1, *shape[1:]))
+        if len(shape) == 1:  # one number per sample: a small contiguous vector
+            dataset = file.create_dataset(
+                name, shape=shape, dtype=_FIELD_DTYPES.get(name, np.float32), fillvalue=_FIELD_FILL.get(name)
+            )
+        else:
+            dataset = file.create_dataset(name, shape=shape, dtype=np.float32, chunks=(1, *shape[1:]))
         _set_variable_attributes(dataset, units, long_name)
         attach(dataset, dims)
     if layout.radar is not None:
@@ -387,8 +462,9 @@ def _read_layout(file: h5py.File, where: str) -> StoreLayout:
     if "pinowave_schema" not in file.attrs:
         raise StoreError(f"{where}: not a pinowave wave store (root attribute 'pinowave_schema' is missing)")
     version = int(file.attrs["pinowave_schema"])
-    if version != SCHEMA_VERSION:
-        raise StoreError(f"{where}: schema version {version}, this pinowave reads version {SCHEMA_VERSION}")
+    if version not in READABLE_SCHEMA_VERSIONS:
+        readable = ", ".join(str(v) for v in READABLE_SCHEMA_VERSIONS)
+        raise StoreError(f"{where}: schema version {version}, this pinowave reads versions {readable}")
     grid = Grid(
         x=np.asarray(_dataset(file, "x", where)[()], dtype=np.float64),
         t=np.asarray(_dataset(file, "t", where)[()], dtype=np.float64),
@@ -428,6 +504,17 @@ def _read_layout(file: h5py.File, where: str) -> StoreLayout:
     if has_eta != has_phis:
         missing = "phis" if has_eta else "eta"
         raise StoreError(f"{where}: field {missing!r} is missing (ground truth needs both eta and phis)")
+    t_future = None
+    present_future = [name for name in FUTURE_FIELDS if name in file]
+    if present_future:
+        if len(present_future) != len(FUTURE_FIELDS):
+            missing = next(name for name in FUTURE_FIELDS if name not in file)
+            raise StoreError(f"{where}: field {missing!r} is missing (the future record needs both)")
+        t_future = np.asarray(_dataset(file, "t_future", where)[()], dtype=np.float64)
+    present_stabilization = [name for name in STABILIZATION_FIELDS if name in file]
+    if present_stabilization and len(present_stabilization) != len(STABILIZATION_FIELDS):
+        missing = next(name for name in STABILIZATION_FIELDS if name not in file)
+        raise StoreError(f"{where}: field {missing!r} is missing (the stabilisation record needs both)")
     layout = StoreLayout(
         grid=grid,
         metadata=metadata,
@@ -437,6 +524,8 @@ def _read_layout(file: h5py.File, where: str) -> StoreLayout:
         ground_truth=has_eta,
         source=str(_attribute(file, "source", where)),
         generator_config=_attribute(file, "generator_config", where) if "generator_config" in file.attrs else None,
+        t_future=t_future,
+        stabilization=bool(present_stabilization),
     )
     if "calibration_eta" in file and radar is None:
         raise StoreError(f"{where}: field 'radar_intensity' is missing (calibration_eta without radar data)")
@@ -572,6 +661,38 @@ class WaveStore:
         return self.layout.radar
 
     @property
+    def t_future(self) -> np.ndarray | None:
+        """Times [s] of the future record (``eta_future``, ``phis_future``), None without one."""
+        return self.layout.t_future
+
+    @property
+    def has_future(self) -> bool:
+        """Whether the ground truth continues after the record (``eta_future``, ``phis_future``)."""
+        return self.layout.t_future is not None
+
+    @property
+    def stabilization_level(self) -> np.ndarray | None:
+        """Stabilisation level per sample, int8 ``(n_samples,)`` (0: none acted), None if not recorded."""
+        return self._whole_vector("stabilization_level")
+
+    @property
+    def energy_removed(self) -> np.ndarray | None:
+        """Energy the stabilisation removed per sample relative to its initial energy, float64
+        ``(n_samples,)``, None if not recorded."""
+        return self._whole_vector("energy_removed")
+
+    @property
+    def energy_drift(self) -> np.ndarray | None:
+        """Largest relative change of each sample's wave energy over the saved record (and
+        future), float64 ``(n_samples,)``, None if not recorded."""
+        return self._whole_vector("energy_drift")
+
+    def _whole_vector(self, name: str) -> np.ndarray | None:
+        if name not in self.fields:
+            return None
+        return np.asarray(self._handle()[name][()])
+
+    @property
     def generator_config(self) -> dict[str, Any] | None:
         """The generation config as a dict, None for real data."""
         config = self.layout.generator_config
@@ -623,7 +744,9 @@ class WaveStore:
         Returns:
             Dict of float32 arrays: ``buoy_eta`` ``(n_buoys, nt)`` [m], ``radar_intensity``
             ``(nx, n_snapshots)`` [1], ``calibration_eta`` ``(nt,)`` [m], ``eta`` ``(nx, nt)``
-            [m], ``phis`` ``(nx, nt)`` [m^2/s].
+            [m], ``phis`` ``(nx, nt)`` [m^2/s], ``eta_future`` and ``phis_future``
+            ``(nx, nt_future)``, and 0-d ``stabilization_level`` (int8),
+            ``energy_removed`` and ``energy_drift`` (float64).
         """
         fields = self.fields if fields is None else self._check_fields(fields)
         n = len(self)
@@ -644,7 +767,10 @@ class WaveStore:
         """Arrays of several samples stacked along a first axis, in the order given."""
         indices = np.asarray(indices, dtype=np.int64)
         fields = self.fields if fields is None else self._check_fields(fields)
-        stacked = {name: np.empty((indices.size, *self.layout.field_shape(name)[1:]), np.float32) for name in fields}
+        stacked = {
+            name: np.empty((indices.size, *self.layout.field_shape(name)[1:]), _FIELD_DTYPES.get(name, np.float32))
+            for name in fields
+        }
         for row, index in enumerate(indices):
             for name, values in self.read(int(index), fields).items():
                 stacked[name][row] = values
@@ -738,6 +864,8 @@ def _first_layout_difference(stored: StoreLayout, requested: StoreLayout) -> str
         ("ground_truth", stored.ground_truth, requested.ground_truth),
         ("source", stored.source, requested.source),
         ("radar", stored.radar is None, requested.radar is None),
+        ("t_future", stored.t_future, requested.t_future),
+        ("stabilization", stored.stabilization, requested.stabilization),
     ]
     if stored.radar is not None and requested.radar is not None:
         for name in ("t", "antenna_height", "c1", "c2", "interval", "noise_std"):
@@ -918,7 +1046,8 @@ class WaveStoreWriter:
         Args:
             indices: Sample indices ``(b,)``, each still pending.
             **fields: Every field of the layout (:attr:`StoreLayout.fields`), each an array
-                ``(b, ...)`` with the per-sample shape of the schema; cast to float32.
+                ``(b, ...)`` with the per-sample shape of the schema; cast to float32
+                (``stabilization_level`` to int8, ``energy_removed``, ``energy_drift`` to float64).
 
         Raises:
             StoreError: On a missing, unexpected or misshapen field, or a sample already done.
@@ -939,7 +1068,7 @@ class WaveStoreWriter:
         arrays = {}
         sizes = self.layout.dimension_sizes()
         for name, values in fields.items():
-            values = np.asarray(values, dtype=np.float32)
+            values = np.asarray(values, dtype=_FIELD_DTYPES.get(name, np.float32))
             expected_shape = (indices.size, *self.layout.field_shape(name)[1:])
             if values.shape != expected_shape:
                 raise StoreError(

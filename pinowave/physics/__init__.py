@@ -10,6 +10,8 @@ from pinowave.physics.constants import GRAVITY, PhysicsInputError
 from pinowave.physics.dispersion import angular_frequency, group_velocity, wavenumber
 from pinowave.physics.hosm import (
     SimulationDiverged,
+    SimulationReport,
+    SpectralFilter,
     default_time_step,
     simulate,
     vertical_velocity,
@@ -32,6 +34,8 @@ __all__ = [
     "GRAVITY",
     "PhysicsInputError",
     "SimulationDiverged",
+    "SimulationReport",
+    "SpectralFilter",
     "angular_frequency",
     "central_slices",
     "default_time_step",

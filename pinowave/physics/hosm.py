@@ -8,6 +8,8 @@ West et al. (1987), paper Eqs. (4)-(7). Fields are periodic along x.
 import itertools
 import math
 from collections.abc import Callable
+from dataclasses import dataclass
+from typing import NamedTuple
 
 import torch
 
@@ -227,6 +229,56 @@ class SimulationDiverged(ValueError):
             f"HOSM simulation diverged at t = {self.time:.3f} s for batch index(es) {self.sample_indices} "
             f"(non-finite values or wave energy grown {DIVERGENCE_ENERGY_GROWTH:g}x); drop or soften these samples"
         )
+
+
+@dataclass(frozen=True)
+class SpectralFilter:
+    """Smooth high-order exponential filter, sigma(k) = exp(-strength (k / cutoff)^order).
+
+    Hou & Li (2007, J. Comput. Phys. 226, 379-397) use strength 36 and order 36 with the
+    cutoff at the grid's largest wavenumber: sigma = 1 - 2e-15 at k = 0.4 k_c, 0.99 at
+    0.8 k_c, 0.44 at 0.9 k_c and e^-36 (machine zero in float64) at k_c. ``simulate``
+    multiplies every Fourier mode of eta and Phi^s by sigma(k) after each time step, so over
+    n steps a mode is damped by sigma^n: the filter leaves the energetic waves alone and
+    removes only the shortest waves, where the HOSM series for W diverges first.
+
+    Attributes:
+        cutoff: k_c [rad/m], > 0.
+        strength: alpha > 0 (36: sigma(k_c) = 2.3e-16).
+        order: p >= 2, the sharpness of the roll-off.
+    """
+
+    cutoff: float
+    strength: float = 36.0
+    order: float = 36.0
+
+    def factors(self, k: torch.Tensor) -> torch.Tensor:
+        """sigma(k) for wavenumbers ``k`` [rad/m], same shape, dtype and device."""
+        return torch.exp(-self.strength * (k / self.cutoff).pow(self.order))
+
+
+class SimulationReport(NamedTuple):
+    """What ``simulate(..., report=True)`` returns: fields and per-sample diagnostics.
+
+    Attributes:
+        eta: Elevation [m], ``(..., nx, nt)``; NaN for the outputs of a diverged sample
+            from the first output after its divergence on.
+        phis: Surface potential [m^2/s], same shape.
+        diverged: bool ``(...)``: the sample became non-finite or its energy grew
+            ``DIVERGENCE_ENERGY_GROWTH``-fold; it was frozen (set to rest) from then on, so
+            the other samples of the batch ran exactly as if it had not diverged.
+        divergence_time: float64 ``(...)``: simulated time [s] at which it was detected,
+            NaN for the samples that did not diverge.
+        energy_removed: float64 ``(...)``: quadratic (linear-theory) energy the spectral
+            filter removed over the run, relative to the initial quadratic energy (0 without
+            a filter).
+    """
+
+    eta: torch.Tensor
+    phis: torch.Tensor
+    diverged: torch.Tensor
+    divergence_time: torch.Tensor
+    energy_removed: torch.Tensor
 
 
 def _fft_friendly_size(minimum: int) -> int:
@@ -487,8 +539,23 @@ def _check_simulation_arguments(
     truncation: str,
     dt: float | None,
     max_wavenumber: float | None,
+    spectral_filter: SpectralFilter | None = None,
 ) -> list[float]:
     _check_common("simulate", eta0, phis0, dx, depth, order)
+    if spectral_filter is not None:
+        if not isinstance(spectral_filter, SpectralFilter):
+            raise PhysicsInputError(
+                f"simulate: spectral_filter must be a SpectralFilter or None, got {type(spectral_filter).__name__}"
+            )
+        for name, minimum in (("cutoff", 0.0), ("strength", 0.0), ("order", 2.0)):
+            value = getattr(spectral_filter, name)
+            if (
+                not isinstance(value, (int, float))
+                or not math.isfinite(value)
+                or (value <= minimum if minimum == 0.0 else value < minimum)
+            ):
+                bound = "> 0" if minimum == 0.0 else f">= {minimum:g}"
+                raise PhysicsInputError(f"simulate: spectral_filter.{name} must be a finite number {bound}, got {value!r}")
     if eta0.shape[-1] < 4:
         raise PhysicsInputError(f"simulate: need at least 4 grid points along x, got {eta0.shape[-1]}")
     if truncation not in TRUNCATIONS:
@@ -532,7 +599,9 @@ def simulate(
     dt: float | None = None,
     on_step: Callable[[float], None] | None = None,
     max_wavenumber: float | None = None,
-) -> tuple[torch.Tensor, torch.Tensor]:
+    spectral_filter: SpectralFilter | None = None,
+    report: bool = False,
+) -> tuple[torch.Tensor, torch.Tensor] | SimulationReport:
     """Evolve (eta, Phi^s) by the HOSM Zakharov equations (paper Eqs. 1-2), periodic in x.
 
     The linear part is integrated exactly per Fourier mode (integrating factor, rotation at
@@ -565,18 +634,26 @@ def simulate(
             ones make the series for W diverge: on the paper grid at steepness 0.13, 7 of 8
             samples with Lp = 200 m diverge with all modes and none with 8 k_p
             (docs/physics.md).
+        spectral_filter: A :class:`SpectralFilter` applied to every mode after each time
+            step (None: no filter). The generator uses it only to stabilise a sample that
+            diverges without it (docs/physics.md, "Steep seas").
+        report: Return a :class:`SimulationReport` instead of raising on divergence: a
+            diverged sample is frozen and flagged, the others go on unchanged.
 
     Returns:
-        ``(eta, phis)``, each ``(..., nx, len(t_out))``, dtype and device of ``eta0``. The
-        Nyquist mode of even grids is not resolved and is absent from the outputs.
+        ``(eta, phis)``, each ``(..., nx, len(t_out))``, dtype and device of ``eta0``, or a
+        :class:`SimulationReport` with ``report=True``. The Nyquist mode of even grids is
+        not resolved and is absent from the outputs.
 
     Raises:
         PhysicsInputError: On invalid arguments.
-        SimulationDiverged: If a sample becomes non-finite or its energy grows
-            ``DIVERGENCE_ENERGY_GROWTH``-fold; ``.sample_indices`` lists the flattened batch
-            indices and the message names them and the time.
+        SimulationDiverged: Without ``report``, if a sample becomes non-finite or its energy
+            grows ``DIVERGENCE_ENERGY_GROWTH``-fold; ``.sample_indices`` lists the flattened
+            batch indices and the message names them and the time.
     """
-    times = _check_simulation_arguments(eta0, phis0, dx, depth, order, t_out, ramp_time, truncation, dt, max_wavenumber)
+    times = _check_simulation_arguments(
+        eta0, phis0, dx, depth, order, t_out, ramp_time, truncation, dt, max_wavenumber, spectral_filter
+    )
     nx = eta0.shape[-1]
     batch_shape = eta0.shape[:-1]
     operator = _ZakharovSpectralOperator(nx, dx, depth, order, truncation, eta0.dtype, eta0.device, max_wavenumber)
@@ -586,6 +663,14 @@ def simulate(
     propagators: dict[float, tuple] = {}
     # (batch, 2, nx, nt), filled column by column: no second copy of the outputs.
     fields = eta0.new_empty((state.shape[0], 2, nx, len(times)))
+    n_samples = state.shape[0]
+    diverged = torch.zeros(n_samples, dtype=torch.bool, device=state.device)
+    divergence_time = torch.full((n_samples,), math.nan, dtype=torch.float64)
+    energy_removed = torch.zeros(n_samples, dtype=state.dtype, device=state.device)
+    if spectral_filter is not None:
+        filter_factors = _interleaved(spectral_filter.factors(operator.k))
+        # energy of mode j scales with sigma_j^2: this fraction of it goes per step
+        removed_fraction = 1.0 - spectral_filter.factors(operator.k).square()
     time = 0.0
     steps_taken = 0
     for output_index, target in enumerate(times):
@@ -599,25 +684,48 @@ def simulate(
             start = time
             for index in range(n_steps):
                 state = _lawson_rk4_step(operator, state, start + index * step, step, half, full, ramp_time)
+                if spectral_filter is not None:
+                    power = state.square().sum(-1)  # (batch, 2, n_modes)
+                    density = GRAVITY * power[:, 0] + operator.omega.square() / GRAVITY * power[:, 1]
+                    energy_removed += (operator.energy_weights * removed_fraction * density).sum(-1)
+                    state.mul_(filter_factors)
                 time = start + (index + 1) * step if index + 1 < n_steps else target
                 steps_taken += 1
                 if steps_taken % DIVERGENCE_CHECK_INTERVAL == 0 or index + 1 == n_steps:
-                    _raise_if_diverged(operator, state, initial_energy, time)
+                    newly = _newly_diverged(operator, state, initial_energy) & ~diverged
+                    if bool(newly.any()):
+                        if not report:
+                            raise SimulationDiverged(torch.nonzero(newly).flatten().tolist(), time)
+                        # Freeze: a state at rest stays at rest (zero nonlinear terms), and
+                        # every batched operation acts row by row, so the other samples are
+                        # bit for bit what they would be without this one diverging.
+                        state[newly] = 0.0
+                        diverged |= newly
+                        divergence_time[newly.cpu()] = time
                 if on_step is not None:
                     on_step(time)
         fields[..., output_index] = operator.to_fields(state)
+        if report and bool(diverged.any()):
+            fields[diverged, ..., output_index] = math.nan
     eta = fields[:, 0].reshape(batch_shape + (nx, len(times)))
     phis = fields[:, 1].reshape(batch_shape + (nx, len(times)))
-    return eta, phis
+    if not report:
+        return eta, phis
+    return SimulationReport(
+        eta,
+        phis,
+        diverged.cpu().reshape(batch_shape),
+        divergence_time.reshape(batch_shape),
+        (energy_removed / initial_energy).to(torch.float64).cpu().reshape(batch_shape),
+    )
 
 
-def _raise_if_diverged(
-    operator: _ZakharovSpectralOperator, state: torch.Tensor, initial_energy: torch.Tensor, time: float
-) -> None:
+def _newly_diverged(
+    operator: _ZakharovSpectralOperator, state: torch.Tensor, initial_energy: torch.Tensor
+) -> torch.Tensor:
+    """bool ``(batch,)``: non-finite state or quadratic energy grown ``DIVERGENCE_ENERGY_GROWTH``-fold."""
     energy = operator.quadratic_energy(state)
-    diverged = ~torch.isfinite(energy) | (energy > DIVERGENCE_ENERGY_GROWTH * initial_energy)
-    if bool(diverged.any()):
-        raise SimulationDiverged(torch.nonzero(diverged).flatten().tolist(), time)
+    return ~torch.isfinite(energy) | (energy > DIVERGENCE_ENERGY_GROWTH * initial_energy)
 
 
 def zakharov_rhs(
@@ -671,6 +779,7 @@ def wave_energy(
     depth: float,
     order: int = 4,
     dim: int = -1,
+    dealias: bool = False,
 ) -> torch.Tensor:
     """Wave energy per unit horizontal area divided by the water density, E / rho [m^3/s^2].
 
@@ -679,8 +788,7 @@ def wave_energy(
     where only the free surface contributes (no flux through the bottom, periodic sides) and
     dPhi/dn dS = (Phi_z - eta_x Phi_x)|_{z=eta} dx. With Phi_x|_eta = Phi^s_x - eta_x W this is
     the Dirichlet-Neumann operator G(eta) Phi^s = W (1 + eta_x^2) - eta_x Phi^s_x, which is
-    also eta_t by the kinematic condition (Eq. 1); W comes from the HOSM series of order M,
-    without dealiasing.
+    also eta_t by the kinematic condition (Eq. 1); W comes from the HOSM series of order M.
 
     Args:
         eta: Elevation [m], ``(..., nx, ...)``, periodic along ``dim``.
@@ -689,10 +797,21 @@ def wave_energy(
         depth: Water depth [m], ``math.inf`` for deep water.
         order: Order M of the series for W.
         dim: The x axis (``-2`` for ``(..., nx, nt)`` fields gives one energy per time).
+        dealias: Evaluate the products on a zero-padded grid of n_pad >= (M + 4) nx / 2
+            points (the integrand has up to M + 3 factors), so E is exact for the series
+            of order M. Without it the products alias on the given grid, which is harmless
+            for fields whose spectrum fills a small part of the grid but falsifies E by up
+            to 1e-2 for steep seas resolved up to the grid's Nyquist wavenumber.
 
     Returns:
         E / rho with axis ``dim`` removed.
     """
+    if dealias:
+        nx = eta.shape[dim]
+        n_pad = _fft_friendly_size((order + 4) * ((nx + 1) // 2))
+        eta = _zero_pad(eta.movedim(dim, -1), n_pad)
+        phis = _zero_pad(phis.movedim(dim, -1), n_pad)
+        dx, dim = dx * nx / n_pad, -1
     w = vertical_velocity(eta, phis, dx=dx, depth=depth, order=order, dim=dim)
     eta_x = spectral_derivative(eta, dx, dim=dim)
     phis_x = spectral_derivative(phis, dx, dim=dim)
@@ -700,3 +819,11 @@ def wave_energy(
     kinetic = 0.5 * (phis * normal_velocity).mean(dim)
     potential = 0.5 * GRAVITY * eta.square().mean(dim)
     return kinetic + potential
+
+
+def _zero_pad(field: torch.Tensor, n_pad: int) -> torch.Tensor:
+    """Spectral interpolation of a periodic field ``(..., n)`` onto ``n_pad >= n`` points
+    (the Nyquist mode of an even n is dropped, as in ``simulate``)."""
+    n = field.shape[-1]
+    spectrum = torch.fft.rfft(field, dim=-1, norm="forward")[..., : (n + 1) // 2]
+    return torch.fft.irfft(spectrum, n=n_pad, dim=-1, norm="forward")
