@@ -4,20 +4,32 @@ Compares, side by side in one run, a batch of samples against one sample at a ti
 ratio is what matters on a shared machine), for float64 and float32, on the CPU and on CUDA
 when available, and extrapolates the wall time of the full paper dataset: 11 peak
 wavelengths x 96 samples, 512 points over 2000 m, M = 4, 20 peak periods of relaxation plus
-100 s recorded every 0.2 s. Each timing is the best of ``--repeats``.
+100 s recorded every 0.2 s, plus ``--future`` seconds of future record. Each timing is the
+best of ``--repeats``.
 
-    python benchmarks/hosm_throughput.py                     # CPU, both dtypes, cutoff 8 k_p
-    python benchmarks/hosm_throughput.py --cutoff 0          # all 256 modes (no filter)
-    python benchmarks/hosm_throughput.py --measure-dataset   # run the whole dataset (minutes)
+    python benchmarks/hosm_throughput.py                     # CPU, both dtypes, all 256 modes
+    python benchmarks/hosm_throughput.py --cutoff 8          # low-pass k <= 8 k_p
+    python benchmarks/hosm_throughput.py --measure-dataset   # `pinowave generate` of the paper
+        # config (stabilisation, sensors, HDF5 included) on every core, with and without the
+        # future record (tens of minutes), then the stabilisation table of the file
+    python benchmarks/hosm_throughput.py --summarize FILE.h5 # that table for a generated file
 """
 
 import argparse
+import collections
+import dataclasses
+import json
 import math
+import os
+import tempfile
 import time
+from pathlib import Path
 
+import h5py
+import numpy as np
 import torch
 
-from pinowave.physics.hosm import SimulationDiverged, default_time_step, simulate
+from pinowave.physics.hosm import default_time_step, simulate
 from pinowave.physics.spectrum import linear_sea_state, peak_angular_frequency
 
 NX, LENGTH, DEPTH, ORDER = 512, 2000.0, 500.0, 4
@@ -25,6 +37,7 @@ PEAK_WAVELENGTHS = [100.0 + 10.0 * i for i in range(11)]
 STEEPNESSES = [0.02 + 0.01 * i for i in range(12)]
 SEEDS_PER_CELL = 8
 RECORD_STEP, RECORD_STEPS, RELAXATION_PERIODS = 0.2, 500, 20
+FUTURE_STEPS = 500  # the paper config's 100 s future record
 
 
 def _synchronize(device: torch.device) -> None:
@@ -91,7 +104,7 @@ def _steps_per_sample(wavelength: float, cutoff: float) -> int:
     max_step = default_time_step(_kept_wavenumber(wavelength, cutoff), DEPTH)
     peak_period = 2 * math.pi / peak_angular_frequency(wavelength, DEPTH)
     relaxation = math.ceil(RELAXATION_PERIODS * peak_period / max_step - 1e-9)
-    return relaxation + RECORD_STEPS * math.ceil(RECORD_STEP / max_step - 1e-9)
+    return relaxation + (RECORD_STEPS + FUTURE_STEPS) * math.ceil(RECORD_STEP / max_step - 1e-9)
 
 
 def _dataset_seconds(seconds_per_sample_step: dict[float, float], cutoff: float) -> float:
@@ -103,53 +116,65 @@ def _dataset_seconds(seconds_per_sample_step: dict[float, float], cutoff: float)
     )
 
 
-def _measure_dataset(cutoff: float, batch: int, dtype: torch.dtype, device: torch.device) -> tuple[float, int]:
-    """Run the full dataset in batches of ``batch`` samples of one Lp; wall time and divergences."""
-    start = time.perf_counter()
-    diverged = 0
-    for wavelength in PEAK_WAVELENGTHS:
-        peak_period = 2 * math.pi / peak_angular_frequency(wavelength, DEPTH)
-        t_out = [RELAXATION_PERIODS * peak_period + RECORD_STEP * i for i in range(RECORD_STEPS)]
-        samples = [(eps, seed) for eps in STEEPNESSES for seed in range(SEEDS_PER_CELL)]
-        for first in range(0, len(samples), batch):
-            chunk = samples[first : first + batch]
-            while chunk:
-                eta, phis = linear_sea_state(
-                    wavelength,
-                    [eps for eps, _ in chunk],
-                    nx=NX,
-                    dx=LENGTH / NX,
-                    depth=DEPTH,
-                    seed=[1000 * round(100 * eps) + seed for eps, seed in chunk],
-                    dtype=dtype,
-                    device=device,
-                )
-                try:
-                    simulate(
-                        eta,
-                        phis,
-                        dx=LENGTH / NX,
-                        depth=DEPTH,
-                        order=ORDER,
-                        t_out=t_out,
-                        ramp_time=5 * peak_period,
-                        max_wavenumber=cutoff * 2 * math.pi / wavelength if cutoff > 0 else None,
-                    )
-                    break
-                except SimulationDiverged as error:
-                    diverged += len(error.sample_indices)
-                    chunk = [sample for i, sample in enumerate(chunk) if i not in set(error.sample_indices)]
+def summarize(path: str | os.PathLike[str]) -> None:
+    """Print, per (Lp, epsilon), how many samples each stabilisation level took and the energy
+    removed, and the energy drift of the untouched (level 0) samples."""
+    from pinowave.data.store import WaveStore
+
+    store = WaveStore(path)
+    levels, removed, drift = store.stabilization_level, store.energy_removed, store.energy_drift
+    if levels is None:
+        print(f"{path}: no stabilisation record (a schema-1 file)")
+        return
+    lp, eps = store.metadata.peak_wavelength, store.metadata.steepness
+    with h5py.File(path, "r") as file:
+        dropped = json.loads(file.attrs["dropped_samples"])
+    print(f"{path}: {len(store)} samples, {len(dropped)} dropped, future record: {store.has_future}")
+    print("Lp [m]  eps   n  level counts (0/1/2/3)  energy removed (max, of stabilised)  max drift of level 0")
+    for key in sorted(set(zip(lp.tolist(), eps.tolist()))):
+        members = (lp == key[0]) & (eps == key[1])
+        counts = collections.Counter(levels[members].tolist())
+        acted = members & (levels > 0)
+        untouched = members & (levels == 0)
         print(
-            f"  Lp = {wavelength:.0f} m done at {time.perf_counter() - start:.0f} s, {diverged} diverged so far",
-            flush=True,
+            f"{key[0]:6.0f} {key[1]:5.2f} {members.sum():3d}  "
+            f"{'/'.join(str(counts.get(level, 0)) for level in range(4)):>10}  "
+            f"{removed[acted].max() if acted.any() else 0.0:10.2e}  "
+            f"{drift[untouched].max() if untouched.any() else float('nan'):10.2e}"
         )
-    _synchronize(device)
-    return time.perf_counter() - start, diverged
+    untouched = levels == 0
+    print(
+        f"all: {int((levels > 0).sum())} of {len(levels)} stabilised "
+        f"(levels {dict(collections.Counter(levels.tolist()))}); "
+        f"energy removed max {removed.max():.2e}; level-0 drift: median {np.median(drift[untouched]):.1e}, "
+        f"max {drift[untouched].max():.1e}, {int((drift[untouched] > 1e-3).sum())} above 1e-3"
+    )
+    for record in dropped:
+        print(f"dropped: {record}")
+
+
+def _measure_dataset(future_horizon: float, workers: int | None, out_dir: Path) -> Path:
+    """Generate the paper config with ``future_horizon`` seconds of future, print the wall time."""
+    from pinowave.data.generate import available_cores, generate_dataset, load_config
+
+    config = load_config("paper")
+    config = config.replace(grid=dataclasses.replace(config.grid, future_horizon=future_horizon))
+    out = out_dir / f"paper_future{future_horizon:g}.h5"
+    load = os.getloadavg()
+    report = generate_dataset(config, out, overwrite=True, progress=False, workers=workers)
+    cores = workers or available_cores()
+    print(
+        f"paper dataset, future {future_horizon:g} s, {config.dtype}, {cores} worker(s): {report.elapsed:.0f} s wall, "
+        f"{report.n_written} written, {len(report.dropped)} dropped; load average before {load[0]:.1f}, "
+        f"after {os.getloadavg()[0]:.1f}",
+        flush=True,
+    )
+    return out
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--cutoff", type=float, default=8.0, help="max_wavenumber in units of k_p (0: keep all modes)")
+    parser.add_argument("--cutoff", type=float, default=0.0, help="max_wavenumber in units of k_p (0: keep all modes)")
     parser.add_argument("--batch", type=int, default=96, help="samples per batch (96 = one Lp of the paper grid)")
     parser.add_argument("--steps", type=int, default=10, help="RK4 steps per timing")
     parser.add_argument("--repeats", type=int, default=3)
@@ -158,13 +183,34 @@ def main() -> None:
     )
     parser.add_argument("--dtypes", nargs="+", default=["float64", "float32"])
     parser.add_argument("--devices", nargs="+", default=["cpu", "cuda"])
-    parser.add_argument("--measure-dataset", action="store_true", help="also run the full 1056-sample dataset")
+    parser.add_argument(
+        "--measure-dataset", action="store_true", help="generate the paper dataset with and without its future record"
+    )
+    parser.add_argument("--futures", type=float, nargs="+", default=[100.0, 0.0], help="future horizons [s] to measure")
+    parser.add_argument("--workers", type=int, default=None, help="generation workers (default: every core)")
+    parser.add_argument("--out-dir", default=None, help="where the measured datasets go (default: a temporary folder)")
+    parser.add_argument("--summarize", metavar="FILE", help="only print the stabilisation table of a generated file")
+    parser.add_argument("--skip-steps", action="store_true", help="skip the per-step timings")
     args = parser.parse_args()
+    global FUTURE_STEPS
+    FUTURE_STEPS = round(args.futures[0] / RECORD_STEP)
+    if args.summarize:
+        summarize(args.summarize)
+        return
+    if args.measure_dataset:
+        with tempfile.TemporaryDirectory() as scratch:
+            out_dir = Path(args.out_dir or scratch)
+            for horizon in args.futures:
+                path = _measure_dataset(horizon, args.workers, out_dir)
+                summarize(path)
+        if args.skip_steps:
+            return
 
     devices = [torch.device(d) for d in args.devices if d != "cuda" or torch.cuda.is_available()]
     print(
         f"paper grid: {NX} points over {LENGTH:.0f} m, M = {ORDER}, cutoff = {args.cutoff or 'none'} k_p, "
-        f"batch {args.batch}, best of {args.repeats}"
+        f"batch {args.batch}, best of {args.repeats}, future {FUTURE_STEPS * RECORD_STEP:g} s, "
+        f"load average {os.getloadavg()[0]:.1f}"
     )
     for device in devices:
         for threads in args.threads if device.type == "cpu" else [torch.get_num_threads()]:
@@ -192,9 +238,6 @@ def main() -> None:
                     f"(extrapolated from all 11 Lp) {dataset:6.0f} s batched, ~{dataset * ratio:6.0f} s one at a time",
                     flush=True,
                 )
-                if args.measure_dataset:
-                    wall, diverged = _measure_dataset(args.cutoff, args.batch, dtype, device)
-                    print(f"{label}: full dataset measured {wall:.0f} s, {diverged} samples diverged", flush=True)
 
 
 if __name__ == "__main__":

@@ -155,7 +155,10 @@ def test_quickstart_config_fits_the_pino_padding():
             {"physics": {"stabilization": {"cutoff_ratio": 1.5}}},
             r"physics.stabilization.cutoff_ratio = 1.5: must lie in \(0, 1\)",
         ),
-        ({"physics": {"stabilization": {"levels": 0}}}, r"physics.stabilization.levels = 0: must be an integer in \[1, 8\]"),
+        (
+            {"physics": {"stabilization": {"levels": 0}}},
+            r"physics.stabilization.levels = 0: must be an integer in \[1, 8\]",
+        ),
         (
             {"physics": {"stabilization": {"enabled": "yes"}}},
             "physics.stabilization.enabled = 'yes': expected true or false",

@@ -203,9 +203,8 @@ class PhysicsConfig:
             return 0
         top = self.simulated_wavenumber(grid, peak_wavelength)
         floor = LOWEST_FILTER_CUTOFF_KP * 2 * math.pi / peak_wavelength
-        return sum(
-            1 for level in range(1, stabilization.levels + 1) if top * stabilization.cutoff_ratio ** (level - 1) >= floor
-        )
+        cutoffs = [top * stabilization.cutoff_ratio ** (level - 1) for level in range(1, stabilization.levels + 1)]
+        return sum(1 for cutoff in cutoffs if cutoff >= floor)
 
 
 @dataclass(frozen=True)
@@ -459,7 +458,11 @@ class GenerationConfig:
         if isinstance(stabilization.levels, bool) or not isinstance(stabilization.levels, int) or not (
             1 <= stabilization.levels <= MAX_STABILIZATION_LEVELS
         ):
-            fail("physics.stabilization.levels", stabilization.levels, f"must be an integer in [1, {MAX_STABILIZATION_LEVELS}]")
+            fail(
+                "physics.stabilization.levels",
+                stabilization.levels,
+                f"must be an integer in [1, {MAX_STABILIZATION_LEVELS}]",
+            )
         if physics.dt is not None:
             _positive(fail, "physics.dt", physics.dt)
             if not _is_multiple(grid.dt_out, physics.dt):

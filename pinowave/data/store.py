@@ -107,7 +107,11 @@ _FIELD_INFO: dict[str, tuple[tuple[str, ...], str, str]] = {
         "largest relative change of the wave energy over the saved record and future",
     ),
 }
-_FIELD_DTYPES: dict[str, type] = {"stabilization_level": np.int8, "energy_removed": np.float64, "energy_drift": np.float64}
+_FIELD_DTYPES: dict[str, type] = {
+    "stabilization_level": np.int8,
+    "energy_removed": np.float64,
+    "energy_drift": np.float64,
+}
 """Fields that are not float32."""
 _FIELD_FILL: dict[str, Any] = {"stabilization_level": -1, "energy_removed": np.nan, "energy_drift": np.nan}
 _DIMENSION_SIZE_NAMES = {

@@ -555,7 +555,9 @@ def _check_simulation_arguments(
                 or (value <= minimum if minimum == 0.0 else value < minimum)
             ):
                 bound = "> 0" if minimum == 0.0 else f">= {minimum:g}"
-                raise PhysicsInputError(f"simulate: spectral_filter.{name} must be a finite number {bound}, got {value!r}")
+                raise PhysicsInputError(
+                    f"simulate: spectral_filter.{name} must be a finite number {bound}, got {value!r}"
+                )
     if eta0.shape[-1] < 4:
         raise PhysicsInputError(f"simulate: need at least 4 grid points along x, got {eta0.shape[-1]}")
     if truncation not in TRUNCATIONS:
