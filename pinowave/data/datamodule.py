@@ -214,6 +214,7 @@ class WaveDataModule(LightningDataModule):
         self.sensor_index = self._subsampled_sensor_index()
         self._datasets: dict[str, WaveSamples] = {}
         self._ground_truth_reported = False
+        self._input_statistics: tuple[np.ndarray, np.ndarray] | None = None
 
     # ------------------------------------------------------------------ sizes for the model
     @property
@@ -265,6 +266,33 @@ class WaveDataModule(LightningDataModule):
     @property
     def has_ground_truth(self) -> bool:
         return self.store.has_ground_truth
+
+    def input_statistics(self) -> tuple[np.ndarray, np.ndarray]:
+        """Mean and standard deviation of the training inputs per row, each ``(rows,)`` float64.
+
+        A row is a buoy (case "buoy", rows = n_buoys) or a range bin (case "radar", rows =
+        nx after subsampling); the statistics pool all training samples and all times of
+        that row. They feed the PINO's ``input_normalization="standardize"``.
+
+        Raises:
+            DataConfigError: If the training split is empty.
+        """
+        if self._input_statistics is None:
+            train = self.dataset("train")
+            if len(train) == 0:
+                raise DataConfigError(f"{self.path}: no samples in split 'train' to compute input statistics from")
+            total = total_squares = None
+            count = 0
+            for position in range(len(train)):
+                rows = train[position]["input"].double().numpy()  # (n_buoys, nt) or (nx, n_snapshots)
+                total = rows.sum(axis=1) if total is None else total + rows.sum(axis=1)
+                squares = np.square(rows).sum(axis=1)
+                total_squares = squares if total_squares is None else total_squares + squares
+                count += rows.shape[1]
+            mean = total / count
+            variance = np.maximum(total_squares / count - mean * mean, 0.0) * count / max(count - 1, 1)
+            self._input_statistics = (mean, np.sqrt(variance))
+        return self._input_statistics
 
     def measurement_settings(self) -> dict[str, Any]:
         """How a measurement file must be read to match a model trained on this module."""

@@ -17,10 +17,13 @@ from torch import nn
 from pinowave.models.errors import PINOError, require_int
 from pinowave.models.spectral import FourierLayer
 
-__all__ = ["CASES", "PINO", "count_weights"]
+__all__ = ["CASES", "INPUT_NORMALIZATIONS", "PINO", "count_weights"]
 
 CASES = ("buoy", "radar")
 """Measurement cases: ``"buoy"`` (paper case A, sparse in x) and ``"radar"`` (case B, sparse in t)."""
+
+INPUT_NORMALIZATIONS = ("none", "standardize")
+"""How measurements are scaled before the lifting layer ``I`` (see :class:`PINO`)."""
 
 PROJECTION_WIDTHS = (128, 32)
 """Hidden widths of the projection ``Q`` (authors' code: ``w -> 128 -> 32 -> 1``)."""
@@ -80,6 +83,17 @@ class PINO(nn.Module):
     padding : int
         Zeros appended at the end of both axes before the Fourier layers (paper: 12, so that
         500 -> 512); removed before ``Q``.
+    input_normalization : {"none", "standardize"}
+        ``"none"`` (the paper): measurements enter ``I`` as they are. ``"standardize"``:
+        each row of the input (a buoy in case A, a range bin in case B) is shifted and
+        scaled by fixed statistics of the training set, ``(input - mean[row]) / std[row]``,
+        held as buffers ``input_mean`` and ``input_std`` shaped ``(rows, 1)`` (set them with
+        :meth:`set_input_statistics`; identity until then). They are not trained, so the
+        weight count is that of the paper. Radar intensities need it: their mean falls
+        ~10x with range (the nominal incidence angle), which dominates the raw input and
+        hides the wave modulation of a few hundredths (docs/radar.md). The statistics are
+        per row over all samples and times, so each sample keeps its own amplitude (a
+        per-sample scaling would hide the sea state from the network).
     device, dtype
         Factory arguments of the parameters, as for ``torch.nn.Linear``; ``device="meta"``
         builds the model without memory (e.g. to count the weights of large configurations).
@@ -121,6 +135,7 @@ class PINO(nn.Module):
         width: int = 32,
         padding: int = 12,
         *,
+        input_normalization: Literal["none", "standardize"] = "none",
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
     ) -> None:
@@ -136,8 +151,18 @@ class PINO(nn.Module):
         self.width = require_int("PINO", "width", width, minimum=1)
         self.padding = require_int("PINO", "padding", padding, minimum=0)
         self._check_modes_fit()
+        if input_normalization not in INPUT_NORMALIZATIONS:
+            raise PINOError(
+                f"PINO input_normalization must be one of {INPUT_NORMALIZATIONS}, got {input_normalization!r}"
+            )
+        self.input_normalization = input_normalization
 
         factory = {"device": device, "dtype": dtype}
+        if input_normalization == "standardize":
+            rows = self.input_shape[0]
+            # Registered only when used, so that state dicts of "none" models keep the paper's keys.
+            self.register_buffer("input_mean", torch.zeros(rows, 1, **factory))
+            self.register_buffer("input_std", torch.ones(rows, 1, **factory))
         dense_axis_length = self.nx if case == "buoy" else self.nt
         self.lift_sensors = nn.Linear(self.n_sensors, dense_axis_length, **factory)
         self.lift_channels = nn.Linear(1, self.width, **factory)
@@ -189,6 +214,38 @@ class PINO(nn.Module):
             return (self.n_sensors, self.nt)
         return (self.nx, self.n_sensors)
 
+    def set_input_statistics(self, mean: torch.Tensor, std: torch.Tensor) -> None:
+        """Set the fixed statistics of ``input_normalization="standardize"``.
+
+        Parameters
+        ----------
+        mean, std : torch.Tensor
+            Per-row mean and standard deviation of the training inputs, shaped ``(rows,)``
+            or ``(rows, 1)`` with ``rows = input_shape[0]`` (buoys or range bins). A row
+            whose standard deviation is not positive (e.g. a range bin in permanent
+            shadow) keeps scale 1.
+
+        Raises
+        ------
+        PINOError
+            If the model does not standardize its input, or on shapes or non-finite values.
+        """
+        if self.input_normalization != "standardize":
+            raise PINOError(
+                f"PINO input statistics need input_normalization='standardize', not {self.input_normalization!r}"
+            )
+        rows = self.input_shape[0]
+        mean, std = torch.as_tensor(mean), torch.as_tensor(std)
+        for name, value in (("mean", mean), ("std", std)):
+            if value.numel() != rows:
+                raise PINOError(f"PINO input statistics: {name} has {value.numel()} values, expected {rows} (input_shape[0])")
+        mean, std = mean.reshape(rows, 1), std.reshape(rows, 1)
+        if not (bool(torch.isfinite(mean).all()) and bool(torch.isfinite(std).all())):
+            raise PINOError("PINO input statistics must be finite")
+        std = torch.where(std > 0, std, torch.ones_like(std))
+        self.input_mean.copy_(mean.to(self.input_mean))
+        self.input_std.copy_(std.to(self.input_std))
+
     def _check_input(self, measurements: torch.Tensor) -> None:
         expected = self.input_shape
         if measurements.dim() != 3 or tuple(measurements.shape[1:]) != expected:
@@ -236,6 +293,8 @@ class PINO(nn.Module):
             If the input shape, dtype or device does not match the model.
         """
         self._check_input(measurements)
+        if self.input_normalization == "standardize":
+            measurements = (measurements - self.input_mean) / self.input_std
         if self.case == "buoy":
             field = self.lift_sensors(measurements.mT).mT
         else:
@@ -259,5 +318,6 @@ class PINO(nn.Module):
     def extra_repr(self) -> str:
         return (
             f"case={self.case!r}, n_sensors={self.n_sensors}, nx={self.nx}, nt={self.nt}, "
-            f"layers={self.layers}, modes={self.modes}, width={self.width}, padding={self.padding}"
+            f"layers={self.layers}, modes={self.modes}, width={self.width}, padding={self.padding}, "
+            f"input_normalization={self.input_normalization!r}"
         )

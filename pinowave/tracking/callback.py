@@ -14,6 +14,7 @@ from lightning.pytorch.loggers import MLFlowLogger
 from lightning.pytorch.utilities.rank_zero import rank_zero_info, rank_zero_only
 from torch.utils.data import default_collate
 
+from pinowave.sensors.radar import shadow_mask
 from pinowave.tracking.figures import reconstruction_panel, ssp_heatmap
 
 __all__ = ["TestArtifacts", "write_table"]
@@ -119,9 +120,31 @@ class TestArtifacts(Callback):
             eta_ref=item["eta"].numpy() if "eta" in item else None,
             phis_ref=item["phis"].numpy() if "phis" in item else None,
             t_radar=datamodule.t_radar,
+            shadow=_radar_shadow(datamodule, item),
             title=title,
             path=folder / f"sample_{sample:05d}.png",
         )
+
+
+def _radar_shadow(datamodule: Any, item: dict[str, torch.Tensor]) -> np.ndarray | None:
+    """Shadowed pixels of a radar sample ``(nx, n_snapshots)``, None for buoy data.
+
+    From the reference surface at the snapshot times (paper Eq. 4, the generator's own
+    geometry) when the file has ground truth; otherwise the pixels of zero intensity, which
+    is what shadow looks like in noise-free data.
+    """
+    if datamodule.case != "radar":
+        return None
+    radar = datamodule.store.radar
+    t = np.asarray(datamodule.t)
+    snapshot_index = np.abs(t[None, :] - np.asarray(radar.t)[:, None]).argmin(axis=1)
+    on_grid = np.allclose(t[snapshot_index], radar.t, atol=1e-6 * max(float(datamodule.dt), 1e-12))
+    if "eta" in item and on_grid:
+        eta = item["eta"][:, torch.as_tensor(snapshot_index)].double()
+        x = torch.as_tensor(np.asarray(datamodule.x), dtype=torch.float64)
+        if float(eta.max()) < radar.antenna_height:
+            return shadow_mask(eta, x, antenna_height=radar.antenna_height).numpy()
+    return (item["input"].numpy() <= 0.0)
 
 
 def _panel_title(sample: int, row: dict[str, Any]) -> str:

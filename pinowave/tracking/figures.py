@@ -83,6 +83,7 @@ def reconstruction_panel(
     eta_ref: np.ndarray | None = None,
     phis_ref: np.ndarray | None = None,
     t_radar: np.ndarray | None = None,
+    shadow: np.ndarray | None = None,
     title: str = "",
 ) -> Path:
     """One sample's measurements, reconstruction, reference and cross-sections (paper Figs. 3, 5).
@@ -104,6 +105,8 @@ def reconstruction_panel(
         eta_ref: Reference elevation [m], ``(nx, nt)``, if the file has ground truth.
         phis_ref: Reference surface potential [m^2/s], ``(nx, nt)``, if known.
         t_radar: Radar snapshot times [s] ``(n_snapshots,)``; required for ``case="radar"``.
+        shadow: Radar case: True where a snapshot pixel is geometrically shadowed (paper
+            Eq. 4), ``(nx, n_snapshots)``; drawn in colour over the grey intensities.
         title: Figure title (sample id, Lp, epsilon, SSPs).
 
     Returns:
@@ -119,7 +122,7 @@ def reconstruction_panel(
     sensor_index = np.asarray(sensor_index, dtype=int)
     cuts = _cross_section_indices(sensor_index, eta_pred.shape[-2])
 
-    _draw_measurements(grid[0, 0], case, measurements, x, t, sensor_index, t_radar, x_slice, t_slice)
+    _draw_measurements(grid[0, 0], case, measurements, x, t, sensor_index, t_radar, x_slice, t_slice, shadow)
     grid[1, 0].axis("off")
     rows = [
         ("\\eta", "m", eta_pred, eta_ref),
@@ -172,17 +175,24 @@ def _cross_section_indices(sensor_index: np.ndarray, nx: int) -> list[int]:
     return [before, centre, after]
 
 
-def _draw_measurements(axes, case, measurements, x, t, sensor_index, t_radar, x_slice, t_slice) -> None:
+def _draw_measurements(axes, case, measurements, x, t, sensor_index, t_radar, x_slice, t_slice, shadow=None) -> None:
     if case == "radar":
         times = t_radar if t_radar is not None else np.arange(measurements.shape[-1])
         xc = x[x_slice]
-        axes.imshow(
-            measurements[x_slice], origin="lower", aspect="auto", cmap="gray",
-            extent=(times[0], times[-1], xc[0], xc[-1]),
-        )
-        axes.axhline(x[sensor_index[len(sensor_index) // 2]], color="C1", lw=1.0, label="calibration buoy")
+        extent = (times[0], times[-1], xc[0], xc[-1])
+        # Robust grey scale: the near-range intensities are ~10x the far ones (incidence angle).
+        visible = measurements[x_slice]
+        high = float(np.percentile(visible, 99)) if visible.size else 1.0
+        axes.imshow(visible, origin="lower", aspect="auto", cmap="gray", extent=extent, vmin=0.0, vmax=high or 1.0)
+        title = "radar intensity $\\xi_m$"
+        if shadow is not None:
+            dark = np.asarray(shadow, dtype=bool)[x_slice]
+            overlay = np.ma.masked_where(~dark, np.ones(dark.shape))
+            axes.imshow(overlay, origin="lower", aspect="auto", cmap="autumn", alpha=0.6, extent=extent, vmin=0, vmax=1)
+            title += f", shadowed {100.0 * dark.mean():.0f} % (orange)"
+        axes.axhline(x[sensor_index[len(sensor_index) // 2]], color="C0", lw=1.0, label="calibration buoy")
         axes.legend(fontsize=7, loc="upper right")
-        axes.set_title("radar intensity $\\xi_m$")
+        axes.set_title(title, fontsize=9)
     else:
         # Top-down view of each buoy series as a thin strip at its position, as in paper Fig. 3.
         tc = t[t_slice]

@@ -66,6 +66,10 @@ class PINOModule(LightningModule):
         modes: Fourier modes n_m kept per axis.
         width: Latent channels n_w.
         padding: Zero padding at the end of both axes before the Fourier layers.
+        input_normalization: ``"none"`` (paper) or ``"standardize"``: measurements are
+            standardised per row (buoy or range bin) with statistics of the training split,
+            computed by the data module at the start of ``fit`` and stored with the weights
+            (``PINO``; needed for radar, docs/radar.md).
         hosm_order: Order M of the HOSM series in the physics loss.
         window_alpha: Tukey parameter of the tapers in the loss and in Phi^s.
         sensor_weight: Weight of L_sensor.
@@ -91,6 +95,7 @@ class PINOModule(LightningModule):
         modes: int = 128,
         width: int = 32,
         padding: int = 12,
+        input_normalization: Literal["none", "standardize"] = "none",
         hosm_order: int = 4,
         window_alpha: float = 0.05,
         sensor_weight: float = 1.0,
@@ -115,7 +120,17 @@ class PINOModule(LightningModule):
     # ------------------------------------------------------------------ configuration
     def configure_models(self) -> None:
         h = self.hparams
-        network = PINO(h.case, h.n_sensors, h.nx, h.nt, h.layers, h.modes, h.width, h.padding)
+        network = PINO(
+            h.case,
+            h.n_sensors,
+            h.nx,
+            h.nt,
+            h.layers,
+            h.modes,
+            h.width,
+            h.padding,
+            input_normalization=h.get("input_normalization", "none"),
+        )
         self.reconstructor = WaveReconstructor(network, dx=h.dx, depth=h.depth, window_alpha=h.window_alpha)
 
     def configure_losses(self) -> None:
@@ -145,6 +160,15 @@ class PINOModule(LightningModule):
     def n_weights(self) -> int:
         """Number of real weights of the network (complex weights count twice)."""
         return count_weights(self.reconstructor.network)
+
+    def setup(self, stage: str) -> None:
+        # Input statistics come from the training split; a resumed fit then restores the
+        # same values from its checkpoint, and test/predict take them from the checkpoint.
+        network = self.reconstructor.network
+        datamodule = getattr(self.trainer, "datamodule", None) if self._trainer is not None else None
+        if stage == "fit" and network.input_normalization != "none" and hasattr(datamodule, "input_statistics"):
+            mean, std = datamodule.input_statistics()
+            network.set_input_statistics(torch.from_numpy(mean), torch.from_numpy(std))
 
     # ------------------------------------------------------------------ forward
     def forward(self, measurements: Tensor) -> Tensor:
