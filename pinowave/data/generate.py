@@ -4,9 +4,12 @@ Per sample (paper Sec. II.C.1, FACTS.md):
 
 1. a random-phase linear JONSWAP-TMA sea on the full periodic domain
    (``physics.spectrum.linear_sea_state``), Hs = 2 epsilon / k_p;
-2. ``physics.hosm.simulate`` through a relaxation of ``relaxation_periods`` peak periods, the
-   nonlinear terms ramped in over ``ramp_periods`` Tp (Dommermuth 2000), then a record of
-   ``n_steps_out`` steps of ``dt_out``;
+2. ``physics.hosm.simulate`` with all modes through a relaxation of ``relaxation_periods``
+   peak periods, the nonlinear terms ramped in over ``ramp_periods`` Tp (Dommermuth 2000),
+   then a record of ``n_steps_out`` steps of ``dt_out`` and ``future_horizon`` seconds of
+   future record; a sample that diverges (or whose energy drifts, a slow blow-up) is
+   integrated again with the Hou & Li (2007) filter, escalating (``physics.stabilization``,
+   docs/physics.md "Steep seas"), and its level and the energy removed are recorded;
 3. the first ``saved_points`` points are kept (so the saved window is not periodic, like real
    data), buoy series and the radar's calibration buoy (the middle buoy) are read off, and
    radar snapshots are taken every ``interval`` seconds, the slope from the periodic field;
@@ -16,9 +19,9 @@ Samples sharing a peak wavelength share the relaxation time, so they are integra
 in batches of ``batch_size``. Every sample's phase seed (and noise seed) derives from the base
 seed and (Lp, epsilon, replicate) alone, so a sample is the same whatever else the design
 holds. The split is assigned over the planned design before any simulation (stratified by
-(Lp, epsilon), :func:`stratified_split`); a sample whose simulation diverges is dropped
-(listed in the file's ``dropped_samples`` and in the report) and the others keep their split,
-so the split of a sample never depends on the fate of another.
+(Lp, epsilon), :func:`stratified_split`); a sample that fails at every stabilisation level
+is dropped (listed in the file's ``dropped_samples`` and in the report) and the others keep
+their split, so the split of a sample never depends on the fate of another.
 """
 
 from __future__ import annotations
@@ -277,8 +280,10 @@ epsilon = 0.1 on the paper grid the measured drift of an all-mode run still fall
 order 6 to 8 to 10 (1.2e-3, 7.3e-4, 2.1e-4), so a low order would blame the run for the
 measure's own error (docs/physics.md)."""
 
-ENERGY_CHECK_INTERVAL: float = 1.0
-"""Seconds between the saved times at which the energy is measured."""
+ENERGY_CHECK_INTERVAL: float = 4.0
+"""Seconds between the saved times at which the energy is measured: the 8th-order dealiased
+series costs about 0.7 s per sample at 1 s intervals on the paper grid (30 % of the
+simulation), 0.18 s at 4 s; a slow blow-up grows over tens of seconds."""
 
 
 def energy_drift(
