@@ -169,3 +169,27 @@ def test_statistics_of_the_wrong_size_are_refused():
         network.set_input_statistics(torch.zeros(15), torch.ones(16))
     with pytest.raises(PINOError, match="need input_normalization='standardize'"):
         PINO("radar", 8, 16, 16, 1, 2, 2, 0).set_input_statistics(torch.zeros(16), torch.ones(16))
+
+
+def test_snapshot_count_that_does_not_fit_the_model_names_field_and_sizes(radar_file):
+    datamodule = WaveDataModule(radar_file, case="radar")
+    expected = {**datamodule.layout(), "n_sensors": 50}
+    with pytest.raises(ValueError, match=r"field 'radar_intensity' has 16 snapshots \(n_sensors\), the model expects 50"):
+        datamodule.check_layout(expected)
+
+
+def test_file_without_radar_fields_is_one_line(tmp_path):
+    from pinowave.data.store import StoreError
+
+    path = tmp_path / "no_calibration.h5"
+    x, t = np.arange(NX) * DX, np.arange(NT) * DT
+    layout = StoreLayout(
+        grid=Grid(x=x, t=t, depth=DEPTH), metadata=SampleMetadata.unknown([0, 1, 2]),
+        buoy_index=np.array([10, 20, 30, 40, 50]), radar=None, calibration_index=None, ground_truth=False,
+        source="pinowave tests",
+    )
+    with WaveStoreWriter(path, layout) as writer:
+        writer.write(np.arange(3), buoy_eta=np.zeros((3, 5, NT), dtype=np.float32) + 0.1)
+        writer.finalize()
+    with pytest.raises(StoreError, match=r"field 'radar_intensity' is missing, needed for case 'radar'"):
+        WaveDataModule(str(path), case="radar")

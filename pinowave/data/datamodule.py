@@ -321,6 +321,12 @@ class WaveDataModule(LightningDataModule):
             what: Name of the other side in the message.
         """
         mine = self.layout()
+        if "n_sensors" in expected and expected["n_sensors"] != mine["n_sensors"] and expected.get("case") == self.case:
+            field, axis = ("buoy_eta", "buoys") if self.case == "buoy" else ("radar_intensity", "snapshots")
+            raise DataConfigError(
+                f"{self.path}: field {field!r} has {mine['n_sensors']} {axis} (n_sensors), "
+                f"{what} expects {expected['n_sensors']!r}"
+            )
         for key in ("case", "nx", "nt", "n_sensors", "sensor_index"):
             if key in expected and expected[key] != mine[key]:
                 raise DataConfigError(
