@@ -1,0 +1,42 @@
+# Paper case B on a CPU: the paper dataset (conf/data/paper.yaml: 1056 samples, 634 / 211 /
+# 211), 50 radar snapshots in, one calibration buoy (x = 972.7 m) in the sensor loss only, a
+# CPU-sized PINO, about 30 minutes of training on 2 idle cores.
+#
+#   pinowave generate --config conf/data/paper.yaml --out data/paper.h5    # once (CPU-heavy)
+#   pinowave fit --config conf/cpu_radar.yaml
+#
+# What makes case B learn is input_normalization: standardize (docs/radar.md): the raw
+# intensities fall ~10x with range (the nominal incidence angle), and that trend, not the
+# waves, dominates the raw input; standardised per range bin with training-set statistics,
+# the wave modulation is what the lifting layer sees.
+# The time axis of the output is subsampled to dt = 0.4 s (t_stride 2: 500 x 250 points);
+# the snapshots (every 2 s) are all kept. x is not subsampled: the calibration buoy (index
+# 249) would only stay on strides 3 and 83, and dx = 11.7 m resolves 100 m waves poorly.
+# Paper (n_F 3, m 128, w 64, 805 M weights, 300 epochs max, GPU): test mean SSP(eta) = 0.1341.
+seed_everything: 0
+trainer:
+  max_epochs: 20
+  accelerator: cpu
+  devices: 1
+model:
+  layers: 2
+  modes: 64            # of 512 x 262 padded points: up to 0.2 rad/m and 3.8 rad/s
+  width: 12
+  padding: 12
+  input_normalization: standardize
+  lr: 0.003
+  lr_step_epochs: 7
+  lr_gamma: 0.5
+data:
+  path: data/paper.h5
+  generate_config: conf/data/paper.yaml
+  case: radar
+  t_stride: 2
+  batch_size: 4
+  num_workers: 0
+early_stopping:
+  patience: 10
+test_after_fit: true
+mlflow:
+  experiment_name: cpu-radar
+  run_name: case-B-cpu
