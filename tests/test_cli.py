@@ -177,3 +177,24 @@ def test_two_process_ddp_spawn_run_logs_one_mlflow_run(store, tmp_path):
     assert "test/per_sample.csv" in artifacts
     table = Path(client.download_artifacts(run.info.run_id, "test/per_sample.csv", str(tmp_path))).read_text()
     assert len(table.splitlines()) == 1 + test_samples
+
+
+@pytest.mark.parametrize("config", sorted(p.name for p in (Path(__file__).parents[1] / "conf").glob("*.yaml")))
+def test_shipped_training_configs_parse(config, monkeypatch):
+    """Every shipped training config parses completely; the radar preset standardises its input."""
+    import contextlib
+    import io
+
+    import yaml
+
+    from pinowave.cli import main as pinowave_main
+
+    monkeypatch.chdir(Path(__file__).parents[1])
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        code = pinowave_main(["fit", "--config", f"conf/{config}", "--print_config"])
+    assert code == 0, err.getvalue()[-800:]
+    parsed = yaml.safe_load(out.getvalue())
+    expected = "standardize" if parsed["data"]["case"] == "radar" and "cpu" in config else None
+    if expected:
+        assert parsed["model"]["input_normalization"] == expected
