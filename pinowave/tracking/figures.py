@@ -10,6 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+from matplotlib.colors import ListedColormap
 from matplotlib.figure import Figure
 
 from pinowave.physics.regions import central_slices
@@ -188,7 +189,8 @@ def _draw_measurements(axes, case, measurements, x, t, sensor_index, t_radar, x_
         if shadow is not None:
             dark = np.asarray(shadow, dtype=bool)[x_slice]
             overlay = np.ma.masked_where(~dark, np.ones(dark.shape))
-            axes.imshow(overlay, origin="lower", aspect="auto", cmap="autumn", alpha=0.6, extent=extent, vmin=0, vmax=1)
+            orange = ListedColormap(["tab:orange"])
+            axes.imshow(overlay, origin="lower", aspect="auto", cmap=orange, alpha=0.7, extent=extent, vmin=0, vmax=1)
             title += f", shadowed {100.0 * dark.mean():.0f} % (orange)"
         axes.axhline(x[sensor_index[len(sensor_index) // 2]], color="C0", lw=1.0, label="calibration buoy")
         axes.legend(fontsize=7, loc="upper right")
