@@ -1,6 +1,7 @@
 # Paper case B on a CPU: the paper dataset (conf/data/paper.yaml: 1056 samples, 634 / 211 /
 # 211), 50 radar snapshots in, one calibration buoy (x = 972.7 m) in the sensor loss only, a
-# CPU-sized PINO, about 30 minutes of training on 2 idle cores.
+# CPU-sized PINO: 7 epochs of 4.4-5 min of training plus ~1 min of validation on 2 idle cores
+# of the development machine (~38 min; results in docs/radar.md).
 #
 #   pinowave generate --config conf/data/paper.yaml --out data/paper.h5    # once (CPU-heavy)
 #   pinowave fit --config conf/cpu_radar.yaml
@@ -15,7 +16,7 @@
 # Paper (n_F 3, m 128, w 64, 805 M weights, 300 epochs max, GPU): test mean SSP(eta) = 0.1341.
 seed_everything: 0
 trainer:
-  max_epochs: 20
+  max_epochs: 7        # the measured run; the learning rate is constant over these 7 epochs
   accelerator: cpu
   devices: 1
 model:
