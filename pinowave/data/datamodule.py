@@ -278,20 +278,16 @@ class WaveDataModule(LightningDataModule):
             DataConfigError: If the training split is empty.
         """
         if self._input_statistics is None:
-            train = self.dataset("train")
+            # the measurements only: the ground truth of the samples is not needed here
+            train = WaveSamples(
+                self.store, self.store.indices("train"), case=self.case, x_stride=self.x_stride,
+                t_stride=self.t_stride, sensor_index=self.sensor_index, ground_truth=False,
+            )
             if len(train) == 0:
                 raise DataConfigError(f"{self.path}: no samples in split 'train' to compute input statistics from")
-            total = total_squares = None
-            count = 0
-            for position in range(len(train)):
-                rows = train[position]["input"].double().numpy()  # (n_buoys, nt) or (nx, n_snapshots)
-                total = rows.sum(axis=1) if total is None else total + rows.sum(axis=1)
-                squares = np.square(rows).sum(axis=1)
-                total_squares = squares if total_squares is None else total_squares + squares
-                count += rows.shape[1]
-            mean = total / count
-            variance = np.maximum(total_squares / count - mean * mean, 0.0) * count / max(count - 1, 1)
-            self._input_statistics = (mean, np.sqrt(variance))
+            inputs = np.stack([train[i]["input"].numpy() for i in range(len(train))]).astype(np.float64)
+            per_row = inputs.transpose(1, 0, 2).reshape(inputs.shape[1], -1)  # (rows, samples * columns)
+            self._input_statistics = (per_row.mean(axis=1), per_row.std(axis=1, ddof=1))
         return self._input_statistics
 
     def measurement_settings(self) -> dict[str, Any]:
