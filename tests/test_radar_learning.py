@@ -1,9 +1,9 @@
 """Radar case B learns: on a small radar dataset made with the real radar model (tilt and
 shadowing, paper Eqs. 3-4), the calibration-buoy term must fall by 10x within 200 steps.
 
-With the paper's raw input (``input_normalization="none"``) the same run ends at 0.37 (measured),
+With the paper's raw input (``input_normalization="none"``) the same run ends at 1.14 (measured),
 so the test fails on the old behaviour: the intensity's mean falls ~10x with range, and that
-trend dominates the input (docs/radar.md). With ``"standardize"`` it ends at ~0.02.
+trend dominates the input (docs/radar.md). With ``"standardize"`` it ends at 0.037.
 """
 
 from __future__ import annotations
@@ -15,15 +15,16 @@ import pytest
 import torch
 from lightning.pytorch import Trainer
 
+from _training_fixtures import DEPTH, linear_sea
+
 from pinowave.data.datamodule import WaveDataModule
 from pinowave.data.store import Grid, RadarSettings, SampleMetadata, StoreLayout, WaveStoreWriter
-from pinowave.models import PINO, PINOError
-from pinowave.physics.constants import GRAVITY
+from pinowave.models import PINO, PINOError, count_weights
 from pinowave.sensors.radar import radar_snapshots
 from pinowave.training.loss import PINOLoss
 from pinowave.training.module import PINOModule
 
-NX, NT, DX, DT, DEPTH = 64, 64, 8.0, 0.5, 500.0
+NX, NT, DX, DT = 64, 64, 8.0, 0.5  # the depth is linear_sea's DEPTH
 STRIDE = 4  # 16 snapshots
 N_TRAIN, N_VAL = 16, 4
 
@@ -35,16 +36,8 @@ def _radar_store(path) -> str:
     peak = rng.choice([64.0, 80.0, 96.0], size=n)
     steepness = rng.choice([0.03, 0.05, 0.07], size=n)
     hs = 2 * steepness / (2 * math.pi / peak)
-    eta = np.zeros((n, NX, NT))
-    phis = np.zeros_like(eta)
-    for i in range(n):
-        for factor, share in ((1.0, 0.6), (0.8, 0.25), (1.3, 0.15)):
-            k = 2 * math.pi / (peak[i] * factor)
-            omega = math.sqrt(GRAVITY * k * math.tanh(k * DEPTH))
-            amplitude = hs[i] / 2 * math.sqrt(share)
-            phase = k * x[:, None] - omega * t[None, :] + rng.uniform(0, 2 * math.pi)
-            eta[i] += amplitude * np.cos(phase)
-            phis[i] += amplitude * GRAVITY / omega * np.sin(phase)
+    seas = [linear_sea(rng, x, t, peak[i], hs[i]) for i in range(n)]
+    eta, phis = np.stack([sea[0] for sea in seas]), np.stack([sea[1] for sea in seas])
     intensity = radar_snapshots(torch.from_numpy(eta), torch.from_numpy(x), dt=DT, interval=STRIDE * DT).numpy()
     calibration = NX // 2
     layout = StoreLayout(
@@ -152,8 +145,6 @@ def test_paper_models_keep_their_state_and_weight_count():
     plain = PINO("radar", 50, 500, 500, 1, 4, 4, 12)
     assert "input_mean" not in plain.state_dict()
     standardized = PINO("radar", 50, 500, 500, 1, 4, 4, 12, input_normalization="standardize", device="meta")
-    from pinowave.models import count_weights
-
     assert count_weights(standardized) == count_weights(PINO("radar", 50, 500, 500, 1, 4, 4, 12, device="meta"))
 
 

@@ -28,14 +28,6 @@ GENTLE_SEED, DIVERGING_SEED = 0, 4
 K_MAX = 2 * math.pi * (NX // 2 - 1) / LENGTH
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _one_torch_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def _steep_run(seeds, **kwargs):
     tp = peak_period(PEAK_WAVELENGTH, DEPTH)
     eta0, phis0 = linear_sea_state(PEAK_WAVELENGTH, STEEPNESS, nx=NX, dx=LENGTH / NX, depth=DEPTH, seed=seeds)
