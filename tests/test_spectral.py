@@ -131,3 +131,20 @@ def test_central_region_rejects_non_positive_sizes():
 
     with pytest.raises(PhysicsInputError, match="nt must be a positive int"):
         central_slices(10, 0)
+
+
+def test_mode_mixing_real_blocks_equal_the_complex_product_and_its_gradients(monkeypatch):
+    from pinowave.models import spectral
+
+    torch.manual_seed(0)
+    spectrum = torch.randn(3, 5, 4, 6, dtype=torch.complex128, requires_grad=True)
+    weight = torch.randn(4, 6, 5, 7, 2, dtype=torch.float64, requires_grad=True)
+    results = []
+    for limit in (0, 5):  # 0: complex einsum; 5: real blocks for these 5 channels
+        monkeypatch.setattr(spectral, "REAL_BLOCK_MAX_WIDTH", limit)
+        mixed = spectral._mix_modes(spectrum, weight)
+        assert mixed.shape == (3, 7, 4, 6)
+        grads = torch.autograd.grad((mixed * mixed.conj()).real.sum() + mixed.imag.sum(), (spectrum, weight))
+        results.append((mixed.detach(), *grads))
+    for complex_result, block_result in zip(*results):
+        torch.testing.assert_close(block_result, complex_result, rtol=1e-12, atol=1e-12)

@@ -68,6 +68,44 @@ def truncated_rfft(signal: torch.Tensor, n_modes: int) -> torch.Tensor:
     return _TruncatedRFFT.apply(signal, n_modes)
 
 
+REAL_BLOCK_MAX_WIDTH = 16
+"""Widest CPU layer whose modes are mixed as real blocks (:func:`_mix_modes`)."""
+
+
+def _mix_modes(spectrum: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """``einsum("bixt,xtio->boxt", spectrum, view_as_complex(weight))``, the fastest way.
+
+    Each complex product ``(a + ib)(c + id)`` is also the real block product
+    ``[a, b] @ [[c, d], [-d, c]]``. On CPU, PyTorch's complex ``bmm`` of small matrices is
+    much slower than a real one of twice the size, most of all backward; for wider ones it
+    is faster forward (benchmarks/mode_mixing.py, 64 x 64 modes, forward + backward /
+    forward speed-up of the real blocks: width 12, batch 4: 4.7x / 3.2x; width 16: 5.3x /
+    2.5x; width 24: 2.3x / 0.7x; width 32: 1.07x / 0.44x). So CPU layers up to
+    ``REAL_BLOCK_MAX_WIDTH`` channels mix real blocks; wider ones, and CUDA, use the
+    complex product. Both give the same result to float rounding.
+
+    Args:
+        spectrum: Complex ``(batch, width_in, modes_x, modes_t)``.
+        weight: Real ``(modes_x, modes_t, width_in, width_out, 2)`` (real, imaginary parts).
+
+    Returns:
+        Complex ``(batch, width_out, modes_x, modes_t)``.
+    """
+    if spectrum.device.type != "cpu" or spectrum.shape[1] > REAL_BLOCK_MAX_WIDTH:
+        return torch.einsum("bixt,xtio->boxt", spectrum, torch.view_as_complex(weight))
+    batch, width_in, modes_x, modes_t = spectrum.shape
+    width_out = weight.shape[-2]
+    n_modes = modes_x * modes_t
+    # (x, t, batch, re/im, i) -> (x t, batch, 2 i)
+    rows = torch.view_as_real(spectrum).permute(2, 3, 0, 4, 1).reshape(n_modes, batch, 2 * width_in)
+    real, imag = weight[..., 0], weight[..., 1]
+    blocks = torch.cat(
+        [torch.cat([real, imag], dim=-1), torch.cat([-imag, real], dim=-1)], dim=-2
+    ).reshape(n_modes, 2 * width_in, 2 * width_out)
+    mixed = torch.bmm(rows, blocks).reshape(modes_x, modes_t, batch, 2, width_out)
+    return torch.view_as_complex(mixed.permute(2, 4, 0, 1, 3).contiguous())
+
+
 class SpectralConv2d(nn.Module):
     """Multiplication of the lowest Fourier modes of a 2D field by learned complex matrices.
 
@@ -164,16 +202,8 @@ class SpectralConv2d(nn.Module):
         # t first: the rfft halves the data, the truncation keeps modes of nt//2+1 columns,
         # and the x transform then runs on those columns only
         spectrum = torch.fft.fft(truncated_rfft(latent, modes), dim=-2)
-        mixed_nonnegative = torch.einsum(
-            "bixt,xtio->boxt",
-            spectrum[..., :modes, :],
-            torch.view_as_complex(self.weight_kx_nonnegative),
-        )
-        mixed_negative = torch.einsum(
-            "bixt,xtio->boxt",
-            spectrum[..., nx - modes :, :],
-            torch.view_as_complex(self.weight_kx_negative),
-        )
+        mixed_nonnegative = _mix_modes(spectrum[..., :modes, :], self.weight_kx_nonnegative)
+        mixed_negative = _mix_modes(spectrum[..., nx - modes :, :], self.weight_kx_negative)
         blocks = [mixed_nonnegative, mixed_negative]
         if 2 * modes < nx:
             blocks.insert(
