@@ -271,3 +271,26 @@ def test_zero_calibration_series_and_bad_settings_are_rejected():
         PINOLoss(DX, 0.0, DEPTH)
     with pytest.raises(LossInputError, match="window_alpha must be in"):
         PINOLoss(DX, DT, DEPTH, window_alpha=1.5)
+
+
+def test_potential_window_alpha_defaults_to_the_paper_taper_and_is_validated():
+    loss = PINOLoss(dx=4.0, dt=0.2, depth=500.0, window_alpha=0.1)
+    assert loss.potential_window_alpha == 0.1
+    assert PINOLoss(dx=4.0, dt=0.2, depth=500.0, potential_window_alpha=0.5).potential_window_alpha == 0.5
+    with pytest.raises(LossInputError, match=r"potential_window_alpha must be in \[0, 1\], got 1.5"):
+        PINOLoss(dx=4.0, dt=0.2, depth=500.0, potential_window_alpha=1.5)
+
+
+def test_the_potential_taper_changes_only_the_potential_and_the_terms_built_on_it():
+    torch.manual_seed(0)
+    eta = torch.randn(2, 64, 40, dtype=torch.float64)
+    cal, index = eta[:, [10, 30], :], [10, 30]
+    paper, tapered = (
+        PINOLoss(dx=4.0, dt=0.2, depth=500.0, potential_window_alpha=alpha)(eta, cal, index, return_fields=True)
+        for alpha in (None, 0.5)
+    )
+    for term in ("sensor", "regularization"):
+        torch.testing.assert_close(paper[0][term], tapered[0][term])
+    expected = linear_potential(eta, dx=4.0, depth=500.0, window_alpha=0.5)
+    torch.testing.assert_close(tapered[1]["phis"], expected)
+    assert not torch.allclose(paper[1]["phis"], tapered[1]["phis"])

@@ -360,3 +360,30 @@ def test_linear_potential_of_a_simulated_sea_is_close_to_the_true_one(
         f"(without taper on the periodic domain: {untapered_periodic:.4f})"
     )
     assert untapered_periodic < tapered < 0.15
+
+
+@pytest.mark.parametrize("sea", [0, 1], ids=[f"eps={s}" for s in STEEPNESSES])
+def test_a_taper_ending_at_the_central_region_removes_most_of_the_linear_potential_bias(
+    simulated_seas, sea
+):
+    """alpha = 0.5 for the potential: the dynamic residual of the true eta falls several-fold.
+
+    The linear potential is non-local and its gain g / omega is largest at small k, where the
+    abrupt 5 % taper leaks; a taper over the outer quarters (where the loss does not look)
+    keeps the leakage small, and the true eta comes much closer to minimising the loss.
+    """
+    eta_full, phis_full, dx = (v[sea] if isinstance(v, torch.Tensor) else v for v in simulated_seas)
+    eta, phis = eta_full[:SAVED_POINTS], phis_full[:SAVED_POINTS]
+    n_norm = central(eta).square().mean().item()
+    results = {}
+    for alpha in (0.05, 0.5):
+        potential = linear_potential(eta, dx=dx, depth=DEPTH, window_alpha=alpha)
+        results[alpha] = (
+            ssp(central(potential), central(phis)).item(),
+            normalised_mean_squares(eta, potential, dx, n_norm)[1],
+        )
+    true_dynamic = normalised_mean_squares(eta, phis, dx, n_norm)[1]
+    print(f"\neps = {STEEPNESSES[sea]}: (SSP(Phi^s), dynamic term) {results}, true Phi^s: {true_dynamic:.3e}")
+    assert results[0.5][0] < 0.7 * results[0.05][0]
+    assert results[0.5][1] < 0.3 * results[0.05][1]
+    assert results[0.5][1] > true_dynamic  # linear theory still misses the nonlinear potential

@@ -59,6 +59,13 @@ class PINOLoss(nn.Module):
         depth: Water depth [m] (``math.inf`` for deep water).
         order: Order M of the HOSM series for W (paper: 4).
         window_alpha: Tukey parameter of the tapers before each transform (paper: 0.05).
+        potential_window_alpha: Tukey parameter of the x taper of eta before the linear
+            potential is computed from it; ``None`` (default): ``window_alpha``, as the paper.
+            The potential is a non-local (Hilbert-like) transform whose gain g / omega grows
+            at small k, where the leakage of an abruptly tapered, non-periodic window lands:
+            with 0.05, the dynamic residual of the *true* elevation is 0.30 (0.018 with the
+            true potential), so the loss prefers smaller waves; 0.5, a taper that ends where
+            the central region begins, gives 0.08 (docs/loss.md).
         sensor_weight: Weight of ``L_sensor`` (paper: 1).
         kinematic_weight: Weight of ``L_phy,1`` (paper: 1).
         dynamic_weight: Weight of ``L_phy,2`` (paper: 1).
@@ -79,6 +86,7 @@ class PINOLoss(nn.Module):
         *,
         order: int = 4,
         window_alpha: float = 0.05,
+        potential_window_alpha: float | None = None,
         sensor_weight: float = 1.0,
         kinematic_weight: float = 1.0,
         dynamic_weight: float = 1.0,
@@ -97,14 +105,11 @@ class PINOLoss(nn.Module):
                 )
         if isinstance(order, bool) or not isinstance(order, int) or order < 1:
             raise LossInputError(f"PINOLoss: order must be an int >= 1, got {order!r}")
-        if (
-            isinstance(window_alpha, bool)
-            or not isinstance(window_alpha, (int, float))
-            or not 0 <= window_alpha <= 1
-        ):
-            raise LossInputError(
-                f"PINOLoss: window_alpha must be in [0, 1], got {window_alpha!r}"
-            )
+        if potential_window_alpha is None:
+            potential_window_alpha = window_alpha
+        for name, value in (("window_alpha", window_alpha), ("potential_window_alpha", potential_window_alpha)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 1:
+                raise LossInputError(f"PINOLoss: {name} must be in [0, 1], got {value!r}")
         weights = {
             "sensor_weight": sensor_weight,
             "kinematic_weight": kinematic_weight,
@@ -122,6 +127,7 @@ class PINOLoss(nn.Module):
                 )
         self.dx, self.dt, self.depth = dx, dt, depth
         self.order, self.window_alpha, self.g = order, window_alpha, g
+        self.potential_window_alpha = float(potential_window_alpha)
         self.weights = {
             "sensor": float(sensor_weight),
             "kinematic": float(kinematic_weight),
@@ -133,7 +139,8 @@ class PINOLoss(nn.Module):
         weights = ", ".join(f"{name}={value:g}" for name, value in self.weights.items())
         return (
             f"dx={self.dx:g}, dt={self.dt:g}, depth={self.depth:g}, order={self.order}, "
-            f"window_alpha={self.window_alpha:g}, weights=({weights})"
+            f"window_alpha={self.window_alpha:g}, potential_window_alpha={self.potential_window_alpha:g}, "
+            f"weights=({weights})"
         )
 
     def forward(
@@ -183,7 +190,7 @@ class PINOLoss(nn.Module):
         sensor = (at_sensors[..., t_central] - cal_central).square().mean(dim=(-2, -1))
 
         phis = linear_potential(
-            eta, dx=self.dx, depth=self.depth, window_alpha=self.window_alpha, g=self.g
+            eta, dx=self.dx, depth=self.depth, window_alpha=self.potential_window_alpha, g=self.g
         )
         kinematic_field, dynamic_field = fsbc_residuals(
             eta,

@@ -71,7 +71,10 @@ class PINOModule(LightningModule):
             computed by the data module at the start of ``fit`` and stored with the weights
             (``PINO``; needed for radar, docs/radar.md).
         hosm_order: Order M of the HOSM series in the physics loss.
-        window_alpha: Tukey parameter of the tapers in the loss and in Phi^s.
+        window_alpha: Tukey parameter of the tapers in the loss (paper: 0.05).
+        potential_window_alpha: Tukey parameter of the x taper before the linear Phi^s, in
+            the loss and in the reconstructed fields; ``None``: ``window_alpha`` (paper). 0.5
+            removes most of the bias of the linear potential (``PINOLoss``, docs/loss.md).
         sensor_weight: Weight of L_sensor.
         kinematic_weight: Weight of L_phy,1.
         dynamic_weight: Weight of L_phy,2.
@@ -98,6 +101,7 @@ class PINOModule(LightningModule):
         input_normalization: Literal["none", "standardize"] = "none",
         hosm_order: int = 4,
         window_alpha: float = 0.05,
+        potential_window_alpha: float | None = None,
         sensor_weight: float = 1.0,
         kinematic_weight: float = 1.0,
         dynamic_weight: float = 1.0,
@@ -131,7 +135,7 @@ class PINOModule(LightningModule):
             h.padding,
             input_normalization=h.get("input_normalization", "none"),
         )
-        self.reconstructor = WaveReconstructor(network, dx=h.dx, depth=h.depth, window_alpha=h.window_alpha)
+        self.reconstructor = WaveReconstructor(network, dx=h.dx, depth=h.depth, window_alpha=self._potential_window_alpha)
 
     def configure_losses(self) -> None:
         h = self.hparams
@@ -141,11 +145,18 @@ class PINOModule(LightningModule):
             h.depth,
             order=h.hosm_order,
             window_alpha=h.window_alpha,
+            potential_window_alpha=self._potential_window_alpha,
             sensor_weight=h.sensor_weight,
             kinematic_weight=h.kinematic_weight,
             dynamic_weight=h.dynamic_weight,
             regularization_weight=h.regularization_weight,
         )
+
+    @property
+    def _potential_window_alpha(self) -> float:
+        # checkpoints written before the option have no such hyperparameter: the paper's taper
+        value = self.hparams.get("potential_window_alpha")
+        return self.hparams.window_alpha if value is None else value
 
     def configure_metrics(self) -> None:
         self.ssp_metrics = nn.ModuleDict({f"{stage}_{field}": SSP() for stage in STAGES for field in FIELDS})
