@@ -536,3 +536,82 @@ def test_datamodule_reads_version_1_and_future_files_alike(tmp_path):
     for key, value in batches[0].items():
         if hasattr(value, "shape"):
             assert value.shape == batches[1][key].shape, key
+
+
+# ---------------------------------------------------------------- durable writes (issue 12)
+
+
+def test_data_that_never_reached_the_disk_are_found_before_the_rename(tmp_path, monkeypatch):
+    """A write that HDF5 reports as done but that is lost (a full disk) never becomes PATH.
+
+    The lost sample is marked pending again, an existing PATH stays as it was, and the next
+    run rewrites exactly the lost sample into a file equal to an undisturbed one.
+    """
+    layout = _layout()
+    reference = tmp_path / "reference.h5"
+    _write(reference, layout)
+    path = tmp_path / "data.h5"
+    _write(path, layout, batch=5)  # an existing good file, to be overwritten
+    good = path.read_bytes()
+
+    real_write = WaveStoreWriter.write
+
+    def write_then_lose_sample_2(self, indices, **fields):
+        real_write(self, indices, **fields)
+        if 2 in np.atleast_1d(indices):
+            self._file["eta"][2] = 0.0  # what a failed flush leaves: the chunk's fill value
+
+    monkeypatch.setattr(WaveStoreWriter, "write", write_then_lose_sample_2)
+    with pytest.raises(StoreError, match=r"data.h5.part: 1 samples did not reach the disk .*first: 2.*untouched"):
+        _write(path, layout, overwrite=True)
+    assert path.read_bytes() == good
+    monkeypatch.setattr(WaveStoreWriter, "write", real_write)
+    with WaveStoreWriter(path, layout, overwrite=True) as writer:  # the same command resumes
+        np.testing.assert_array_equal(writer.pending, [2])
+        # the batch of the reference run that held sample 2 started at 2
+        writer.write([2], **{name: values[:1] for name, values in _fields(layout, [2, 3], seed=2).items()})
+        writer.finalize()
+    assert_same_h5_content(reference, path)
+
+
+def test_an_io_error_while_writing_is_one_line_and_keeps_the_finished_samples(tmp_path, monkeypatch):
+    layout = _layout()
+    path = tmp_path / "data.h5"
+    real_setitem = h5py.Dataset.__setitem__
+
+    def full_disk(self, key, value):
+        if self.name == "/eta" and key == slice(2, 4):
+            raise OSError(28, "No space left on device")
+        return real_setitem(self, key, value)
+
+    monkeypatch.setattr(h5py.Dataset, "__setitem__", full_disk)
+    with pytest.raises(StoreError) as caught:
+        _write(path, layout)
+    message = str(caught.value)
+    assert "\n" not in message
+    assert "data.h5.part: writing samples [2, 3]" in message and "No space left on device" in message
+    assert "MB free" in message and "rerun the same command to resume" in message
+    assert not path.exists()
+    monkeypatch.setattr(h5py.Dataset, "__setitem__", real_setitem)
+    with WaveStoreWriter(path, layout) as writer:
+        np.testing.assert_array_equal(writer.pending, [2, 3, 4])
+
+
+def test_output_paths_are_checked_before_any_work(tmp_path):
+    layout = _layout()
+    (tmp_path / "folder.h5").mkdir()
+    with pytest.raises(StoreError, match="folder.h5: is a folder, expected a file path"):
+        WaveStoreWriter(tmp_path / "folder.h5", layout, overwrite=True)
+    (tmp_path / "plain").write_text("x")
+    with pytest.raises(StoreError, match="plain is a file, not a folder"):
+        WaveStoreWriter(tmp_path / "plain" / "data.h5", layout)
+
+
+def test_too_little_free_space_is_refused_before_any_work(tmp_path, monkeypatch):
+    from pinowave.data import store as store_module
+
+    layout = _layout()
+    monkeypatch.setattr(store_module, "_free_bytes", lambda folder: 1000)
+    with pytest.raises(StoreError, match=r"needs about \d+ MB more on disk, .* has 0 MB free"):
+        WaveStoreWriter(tmp_path / "data.h5", layout).open()
+    assert not (tmp_path / "data.h5.part").exists()

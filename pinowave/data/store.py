@@ -33,6 +33,8 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
+import zlib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -288,6 +290,13 @@ class StoreLayout:
         if self.t_future is not None:
             sizes["t_future"] = int(self.t_future.shape[0])
         return sizes
+
+    def data_bytes(self) -> int:
+        """Bytes of all per-sample arrays of the file (its size, less metadata)."""
+        return sum(
+            math.prod(self.field_shape(name)) * np.dtype(_FIELD_DTYPES.get(name, np.float32)).itemsize
+            for name in self.fields
+        )
 
     def field_shape(self, name: str) -> tuple[int, ...]:
         sizes = self.dimension_sizes()
@@ -833,6 +842,53 @@ class DroppedSample:
 class _Progress:
     status: np.ndarray
     reasons: dict[int, str] = field(default_factory=dict)
+    # CRC-32 of each written sample's arrays; None for a partial file of an older pinowave
+    checksums: np.ndarray | None = None
+
+
+def _sample_checksum(arrays: Mapping[str, np.ndarray], row: int, names: Sequence[str]) -> int:
+    """CRC-32 over the bytes of one sample's arrays, in the layout's field order."""
+    checksum = 0
+    for name in names:
+        checksum = zlib.crc32(np.ascontiguousarray(arrays[name][row]).tobytes(), checksum)
+    return checksum
+
+
+def _close_quietly(file: h5py.File) -> None:
+    try:
+        file.close()
+    except Exception:  # noqa: BLE001 - an earlier error is the one to report
+        pass
+
+
+def _fsync(path: Path) -> None:
+    """Flush a file (or a folder's entry list) to the disk before a rename is relied on."""
+    try:
+        descriptor = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(descriptor)
+    except OSError:
+        pass  # some file systems cannot fsync a folder
+    finally:
+        os.close(descriptor)
+
+
+def _free_bytes(folder: Path) -> int:
+    try:
+        return shutil.disk_usage(folder).free
+    except OSError:
+        return -1
+
+
+def _megabytes(n_bytes: float) -> str:
+    return f"{n_bytes / 2**20:.0f} MB"
+
+
+def _io_reason(error: BaseException) -> str:
+    text = str(error).splitlines()[0] if str(error) else type(error).__name__
+    return text
 
 
 def _flatten(value: Any, prefix: str = "") -> dict[str, Any]:
@@ -911,7 +967,10 @@ class WaveStoreWriter:
         path: Final file path. ``PATH.part`` is the partial file next to it.
         layout: Grid, metadata, sensors, provenance of the file (see :class:`StoreLayout`).
         overwrite: Replace an existing complete ``PATH`` (only at :meth:`finalize`, so the old
-            file survives a failed run) and discard any partial file instead of resuming it.
+            file survives a failed run) and discard a partial file written with other
+            settings instead of refusing it (one with the same settings is resumed: its
+            samples are those a new run computes, so rerunning a failed ``--overwrite``
+            command resumes it).
 
     Raises:
         StoreError: If ``PATH`` exists and ``overwrite`` is false, if the layout is
@@ -928,8 +987,17 @@ class WaveStoreWriter:
         self._file: h5py.File | None = None
         self._progress: _Progress | None = None
         validate_layout(layout, str(self.path))
+        # every check of the output path comes before any work is done
+        if self.path.is_dir():
+            raise StoreError(f"{self.path}: is a folder, expected a file path")
         if self.path.exists() and not overwrite:
             raise StoreError(f"{self.path}: already exists; pass --overwrite (overwrite=True) to replace it")
+        folder = self.path.parent
+        existing = next((p for p in (folder, *folder.parents) if p.exists()), None)
+        if existing is not None and not existing.is_dir():
+            raise StoreError(f"{self.path}: {existing} is a file, not a folder")
+        if existing is not None and not os.access(existing, os.W_OK | os.X_OK):
+            raise StoreError(f"{self.path}: folder {existing} is not writable")
 
     # ------------------------------------------------------------------ open / close
     def open(self) -> WaveStoreWriter:
@@ -937,7 +1005,7 @@ class WaveStoreWriter:
         if self._file is not None:
             return self
         where = str(self.part_path)
-        if self.part_path.exists() and self.overwrite:
+        if self.part_path.exists() and self.overwrite and not self._partial_file_matches():
             self.part_path.unlink()
         if self.part_path.exists():
             file = _open_hdf5(self.part_path, "r+", where)
@@ -958,39 +1026,132 @@ class WaveStoreWriter:
                 reasons = {
                     int(k): v for k, v in json.loads(file[_PROGRESS_GROUP].attrs.get("drop_reasons", "{}")).items()
                 }
+                checksums = None
+                if "checksum" in file[_PROGRESS_GROUP]:
+                    checksums = np.asarray(file[_PROGRESS_GROUP]["checksum"][()], dtype=np.uint32)
             except BaseException:
                 file.close()
                 raise
-            self._progress = _Progress(status=status, reasons=reasons)
+            self._progress = _Progress(status=status, reasons=reasons, checksums=checksums)
+            self._file = file
             self.resumed = True
+            # samples an earlier run marked written but whose data never reached the disk
+            # (a full disk, a killed writer) are simulated again
+            self._reopen_and_verify()
+            self._check_free_space(self.layout.data_bytes() - self.part_path.stat().st_size)
         else:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            file = h5py.File(self.part_path, "w")
+            try:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as error:
+                raise StoreError(f"{self.path}: cannot create its folder ({_io_reason(error)})") from None
+            self._check_free_space(self.layout.data_bytes())
+            try:
+                file = h5py.File(self.part_path, "w")
+            except OSError as error:
+                raise StoreError(f"{where}: cannot be created ({_io_reason(error)})") from None
             try:
                 _create_file(file, self.layout)
                 progress = file.create_group(_PROGRESS_GROUP)
                 progress.create_dataset("status", data=np.zeros(self.layout.n_samples, dtype=np.int8))
+                progress.create_dataset("checksum", data=np.zeros(self.layout.n_samples, dtype=np.uint32))
                 progress.attrs["drop_reasons"] = "{}"
                 file.flush()
-            except BaseException:
-                file.close()
+            except BaseException as error:
+                _close_quietly(file)
                 self.part_path.unlink(missing_ok=True)
+                if isinstance(error, OSError):
+                    raise StoreError(f"{where}: cannot be written ({_io_reason(error)})") from None
                 raise
-            self._progress = _Progress(status=np.zeros(self.layout.n_samples, dtype=np.int8))
-        self._file = file
+            self._progress = _Progress(
+                status=np.zeros(self.layout.n_samples, dtype=np.int8),
+                checksums=np.zeros(self.layout.n_samples, dtype=np.uint32),
+            )
+            self._file = file
         return self
+
+    def _partial_file_matches(self) -> bool:
+        """Whether PATH.part was written with this layout (then even ``overwrite`` resumes it:
+        the samples it holds are those a new run would compute)."""
+        try:
+            with h5py.File(self.part_path, "r") as file:
+                if _PROGRESS_GROUP not in file or "status" not in file[_PROGRESS_GROUP]:
+                    return False
+                return not _first_layout_difference(_read_layout(file, str(self.part_path)), self.layout)
+        except (OSError, StoreError):
+            return False
+
+    def _check_free_space(self, needed: int) -> None:
+        """StoreError before any work if the output's folder cannot hold what is left to write."""
+        free = _free_bytes(self.part_path.parent)
+        if free >= 0 and needed > free:
+            raise StoreError(
+                f"{self.path}: needs about {_megabytes(needed)} more on disk, "
+                f"{self.part_path.parent} has {_megabytes(free)} free"
+            )
+
+    def _io_error(self, error: BaseException, action: str) -> StoreError:
+        free = _free_bytes(self.part_path.parent)
+        space = f"; {self.part_path.parent} has {_megabytes(free)} free" if free >= 0 else ""
+        return StoreError(
+            f"{self.part_path}: {action} failed ({_io_reason(error)}){space}; "
+            "the finished samples are kept: free space and rerun the same command to resume"
+        )
+
+    def _reopen_and_verify(self) -> np.ndarray:
+        """Close, reopen and re-read every written sample against its checksum.
+
+        Reading through a fresh handle reads what reached the file, not HDF5's caches.
+        Samples whose data differ are marked pending again (and so rewritten by a resumed
+        run). Returns their indices.
+        """
+        file, progress = self._require_open()
+        where = str(self.part_path)
+        try:
+            file.close()
+        except OSError as error:
+            self._file = None
+            raise self._io_error(error, "closing the file") from None
+        self._file = None
+        self._file = file = _open_hdf5(self.part_path, "r+", where)
+        if progress.checksums is None:
+            return np.zeros(0, dtype=np.int64)
+        names = self.layout.fields
+        lost = []
+        for sample in np.flatnonzero(progress.status == _WRITTEN):
+            try:
+                arrays = {name: file[name][int(sample)][None] for name in names}
+            except OSError:
+                lost.append(int(sample))
+                continue
+            if _sample_checksum(arrays, 0, names) != int(progress.checksums[sample]):
+                lost.append(int(sample))
+        lost = np.asarray(lost, dtype=np.int64)
+        if lost.size:
+            try:
+                self._set_status(lost, _PENDING)
+            except StoreError:
+                pass  # the record stays "written", but the next verification finds them again
+        return lost
 
     def close(self) -> None:
         """Close the partial file, keeping it for a later resume."""
         if self._file is not None:
-            self._file.close()
-            self._file = None
+            file, self._file = self._file, None
+            try:
+                file.close()
+            except OSError as error:
+                raise self._io_error(error, "closing the file") from None
 
     def __enter__(self) -> WaveStoreWriter:
         return self.open()
 
-    def __exit__(self, *exc_info: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: object, *exc_info: object) -> None:
+        if exc_type is None:
+            self.close()
+        elif self._file is not None:
+            # an error is already on its way: closing must not replace it (or crash)
+            file, self._file = self._file, None
+            _close_quietly(file)
 
     # ------------------------------------------------------------------ progress
     def _require_open(self) -> tuple[h5py.File, _Progress]:
@@ -1039,9 +1200,14 @@ class WaveStoreWriter:
             file[_PROGRESS_GROUP].attrs["drop_reasons"] = json.dumps(
                 {str(k): v for k, v in sorted(progress.reasons.items())}
             )
-        # rewriting the whole small vector keeps the record consistent after any interruption
-        file[_PROGRESS_GROUP]["status"][...] = progress.status
-        file.flush()
+        # rewriting the whole small vectors keeps the record consistent after any interruption
+        try:
+            file[_PROGRESS_GROUP]["status"][...] = progress.status
+            if progress.checksums is not None:
+                file[_PROGRESS_GROUP]["checksum"][...] = progress.checksums
+            file.flush()
+        except OSError as error:
+            raise self._io_error(error, "recording the progress") from None
 
     # ------------------------------------------------------------------ writing
     def write(self, indices: Sequence[int] | np.ndarray | int, **fields: np.ndarray) -> None:
@@ -1083,12 +1249,18 @@ class WaveStoreWriter:
         order = np.argsort(indices)
         sorted_indices = indices[order]
         contiguous = sorted_indices.size and sorted_indices[-1] - sorted_indices[0] + 1 == sorted_indices.size
-        for name, values in arrays.items():
-            if contiguous:
-                file[name][int(sorted_indices[0]) : int(sorted_indices[-1]) + 1] = values[order]
-            else:
-                for row, sample in zip(order, sorted_indices):
-                    file[name][int(sample)] = values[row]
+        try:
+            for name, values in arrays.items():
+                if contiguous:
+                    file[name][int(sorted_indices[0]) : int(sorted_indices[-1]) + 1] = values[order]
+                else:
+                    for row, sample in zip(order, sorted_indices):
+                        file[name][int(sample)] = values[row]
+        except OSError as error:
+            raise self._io_error(error, f"writing samples {sorted_indices.tolist()[:3]}...") from None
+        if progress.checksums is not None:
+            for row, sample in enumerate(indices):
+                progress.checksums[sample] = _sample_checksum(arrays, row, self.layout.fields)
         self._set_status(indices, _WRITTEN)
 
     def drop(self, indices: Sequence[int] | np.ndarray | int, reason: str) -> None:
@@ -1115,9 +1287,15 @@ class WaveStoreWriter:
         Returns:
             The final path.
 
+        Before anything is renamed, the file is closed, reopened and every sample read back
+        against the CRC-32 recorded when it was written; the file and its folder are fsynced
+        before and after the rename. A sample that did not reach the disk (a full disk) is
+        marked pending again, and ``PATH``, if it exists, is left untouched.
+
         Raises:
-            StoreError: If samples are still pending, or ``PATH`` appeared meanwhile and
-                ``overwrite`` is false.
+            StoreError: If samples are still pending or did not reach the disk, on an I/O
+                error (one line naming the file and the free space), or if ``PATH``
+                appeared meanwhile and ``overwrite`` is false.
         """
         file, progress = self._require_open()
         pending = np.flatnonzero(progress.status == _PENDING)
@@ -1138,23 +1316,63 @@ class WaveStoreWriter:
                 for i in dropped
             ]
         )
+        if self.path.is_dir():
+            raise StoreError(f"{self.path}: is a folder; the finished samples are in {self.part_path}")
+        # nothing becomes PATH unless every written sample reads back as it was written
+        lost = self._reopen_and_verify()
+        if lost.size:
+            free = _free_bytes(self.part_path.parent)
+            space = f" ({self.part_path.parent} has {_megabytes(free)} free)" if free >= 0 else ""
+            raise StoreError(
+                f"{self.part_path}: {lost.size} samples did not reach the disk{space} (first: {int(lost[0])}); "
+                f"{self.path} is untouched: free space and rerun the same command to resume"
+            )
+        file = self._file
         if dropped.size == 0:
-            del file[_PROGRESS_GROUP]
-            file.attrs["dropped_samples"] = dropped_record
+            try:
+                del file[_PROGRESS_GROUP]
+                file.attrs["dropped_samples"] = dropped_record
+            except OSError as error:
+                raise self._io_error(error, "finishing the file") from None
             self.close()
+            _fsync(self.part_path)
             os.replace(self.part_path, self.path)
+            _fsync(self.path.parent)
             return self.path
         kept = np.flatnonzero(progress.status == _WRITTEN)
         compact_layout = replace(self.layout, metadata=metadata.subset(kept))
         compact_path = self.path.with_name(self.path.name + ".compact" + PART_SUFFIX)
-        with h5py.File(compact_path, "w") as compact:
-            _create_file(compact, compact_layout)
-            compact.attrs["dropped_samples"] = dropped_record
-            for name in self.layout.fields:
-                source = file[name]
+        free = _free_bytes(self.part_path.parent)
+        if 0 <= free < compact_layout.data_bytes():
+            raise StoreError(
+                f"{self.path}: leaving out the {dropped.size} dropped samples needs about "
+                f"{_megabytes(compact_layout.data_bytes())} on disk, {self.part_path.parent} has {_megabytes(free)} "
+                f"free; the finished samples are in {self.part_path}"
+            )
+        try:
+            with h5py.File(compact_path, "w") as compact:
+                _create_file(compact, compact_layout)
+                compact.attrs["dropped_samples"] = dropped_record
+                for name in self.layout.fields:
+                    source = file[name]
+                    for new_index, old_index in enumerate(kept):
+                        compact[name][new_index] = source[int(old_index)]
+            # the compact copy, read back through a fresh handle, must match the checksums
+            with h5py.File(compact_path, "r") as compact:
+                names = self.layout.fields
                 for new_index, old_index in enumerate(kept):
-                    compact[name][new_index] = source[int(old_index)]
+                    arrays = {name: compact[name][new_index][None] for name in names}
+                    if (
+                        progress.checksums is not None
+                        and _sample_checksum(arrays, 0, names) != int(progress.checksums[old_index])
+                    ):
+                        raise OSError(f"sample {int(old_index)} differs after the copy")
+        except OSError as error:
+            compact_path.unlink(missing_ok=True)
+            raise self._io_error(error, "leaving out the dropped samples") from None
         self.close()
+        _fsync(compact_path)
         os.replace(compact_path, self.path)
+        _fsync(self.path.parent)
         self.part_path.unlink()
         return self.path

@@ -154,7 +154,7 @@ def _write_output(
     """Write the reconstruction store and the time table, each complete or not at all."""
     from dataclasses import replace
 
-    from pinowave.data.store import Grid, StoreLayout, WaveStoreWriter
+    from pinowave.data.store import Grid, StoreError, StoreLayout, WaveStoreWriter
     from pinowave.tracking.callback import write_table
 
     store = data.store
@@ -177,14 +177,19 @@ def _write_output(
         fields["buoy_eta"] = measurements
     times_path = out.with_name(out.name + ".times.csv")
     times_part = times_path.with_name(times_path.name + ".part")
-    # overwrite=True also discards a stale <out>.part; an existing <out> was checked before.
+    # A reconstruction is written in one go, so a stale <out>.part (a killed run) is never
+    # resumed; an existing <out> was checked before.
+    out.with_name(out.name + ".part").unlink(missing_ok=True)
     with WaveStoreWriter(out, layout, overwrite=True) as writer:
         try:
             writer.write(np.arange(len(samples)), **fields)
             write_table({"sample": samples, "reconstruction_time_s": times}, times_part)
             writer.finalize()
         except BaseException:
-            writer.close()
+            try:
+                writer.close()
+            except StoreError:
+                pass  # the error being raised is the one to report
             writer.part_path.unlink(missing_ok=True)
             times_part.unlink(missing_ok=True)
             raise
