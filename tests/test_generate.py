@@ -534,3 +534,63 @@ def test_quickstart_generates(tmp_path):
     store = WaveStore(report.path)
     assert len(store) == load_config("quickstart").n_samples and not report.dropped
     store.check_finite()
+
+
+def _children(pid: int) -> list[int]:
+    """Live processes whose parent is ``pid`` (Linux /proc)."""
+    children = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                children.append(int(entry.name))
+    return children
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+def test_sigterm_stops_the_workers_keeps_the_partial_file_and_resumes_exactly(tmp_path):
+    """`kill PID` (what a batch scheduler sends) is an interruption like Ctrl-C."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    design = _merge(TINY, {"grid": {"n_steps_out": 80}})
+    config_path = _write_yaml(tmp_path / "design.yaml", design)
+    reference, out = tmp_path / "reference.h5", tmp_path / "out.h5"
+    command = [sys.executable, "-m", "pinowave.cli", "generate", "--config", str(config_path), "--quiet", "--workers", "2"]
+    subprocess.run([*command, "--out", str(reference)], check=True, capture_output=True, timeout=600)
+
+    process = subprocess.Popen([*command, "--out", str(out)], stderr=subprocess.PIPE, text=True)
+    part = Path(f"{out}.part")
+    workers: list[int] = []
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and process.poll() is None:
+        # the two workers (and multiprocessing's resource tracker) are running
+        workers = _children(process.pid)
+        if part.exists() and len(workers) >= 3:
+            break
+        time.sleep(0.1)
+    else:
+        pytest.fail("the generation never started its workers")
+    time.sleep(1.0)  # into the first batches
+    process.send_signal(signal.SIGTERM)
+    _, stderr = process.communicate(timeout=60)
+    assert process.returncode == 143, stderr
+    assert "Traceback" not in stderr
+    assert stderr.strip().splitlines()[-1].startswith("pinowave generate: interrupted; ")
+    assert part.exists() and not out.exists()
+    with h5py.File(part, "r") as file:
+        assert int((file["_progress/status"][()] == 1).sum()) < 8
+    # the workers were terminated and joined; the resource tracker follows its parent
+    deadline = time.monotonic() + 10
+    alive = workers
+    while alive and time.monotonic() < deadline:
+        alive = [pid for pid in workers if Path(f"/proc/{pid}").exists()]
+        time.sleep(0.2)
+    assert not alive, [Path(f"/proc/{pid}/cmdline").read_bytes()[:120] for pid in alive]
+    subprocess.run([*command, "--out", str(out)], check=True, capture_output=True, timeout=600)
+    assert_same_h5_content(reference, out)

@@ -33,6 +33,7 @@ import os
 import queue
 import signal
 import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable, Hashable, Sequence
@@ -524,7 +525,16 @@ def _worker_main(tasks: multiprocessing.Queue, results: multiprocessing.Queue) -
     # Ctrl-C reaches the whole process group: only the parent handles it (and terminates us).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     torch.set_num_threads(1)
-    while (job := tasks.get()) is not None:
+    parent = os.getppid()
+    while True:
+        try:
+            job = tasks.get(timeout=2.0)
+        except queue.Empty:
+            if os.getppid() != parent:  # the parent was killed (kill -9): do not run on as an orphan
+                return
+            continue
+        if job is None:
+            return
         config, batch = job
         try:
             results.put((_run_batch(config, batch), None))
@@ -782,7 +792,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     Returns:
         0 on success, 2 on a bad argument, config or output path (one line on stderr), 130
-        when interrupted (rerun the same command to resume).
+        when interrupted by Ctrl-C and 143 by SIGTERM (rerun the same command to resume).
     """
     try:
         args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
@@ -791,6 +801,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except SystemExit as exit_request:  # --help
         return int(exit_request.code or 0)
+    # a SIGTERM (a batch scheduler, `kill`) stops the workers and keeps the partial file too
+    previous_handler = None
+    if threading.current_thread() is threading.main_thread():
+        previous_handler = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
         config = load_config(args.config)
         overrides: dict[str, object] = {}
@@ -815,13 +829,24 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ConfigError, StoreError, PhysicsInputError) as error:
         print(f"pinowave generate: error: {error}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as interruption:
         print(
             f"pinowave generate: interrupted; {args.out}.part keeps the finished samples, rerun the same command to resume",
             file=sys.stderr,
         )
-        return 130
+        return 143 if isinstance(interruption, _Terminated) else 130
+    finally:
+        if previous_handler is not None:
+            signal.signal(signal.SIGTERM, previous_handler)
     return 0
+
+
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, handled like Ctrl-C: the workers are stopped and the partial file kept."""
+
+
+def _raise_terminated(signum: int, frame: object) -> None:
+    raise _Terminated()
 
 
 __all__ = [
