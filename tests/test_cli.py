@@ -198,3 +198,58 @@ def test_shipped_training_configs_parse(config, monkeypatch):
     expected = "standardize" if parsed["data"]["case"] == "radar" and "cpu" in config else None
     if expected:
         assert parsed["model"]["input_normalization"] == expected
+
+
+def test_bad_checkpoints_are_one_line_errors_before_any_run(store, tmp_path, capsys):
+    """Missing, foreign, truncated files and pickle payloads: one line, exit 2, no MLflow run."""
+    import mlflow
+    import os
+
+    config_dict = tiny_config(store, tmp_path, tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}", trainer={"max_epochs": 1})
+    config = write_config(tmp_path / "c.yaml", config_dict)
+    first = fit_from_config(config)
+    good = Path(first.best_checkpoint)
+    capsys.readouterr()
+
+    class Payload:
+        def __reduce__(self):
+            return (os.system, (f"touch {tmp_path / 'executed'}",))
+
+    files = {
+        "missing": (tmp_path / "missing.ckpt", "no such checkpoint file"),
+        "garbage": (tmp_path / "garbage.ckpt", "not a torch.save zip archive"),
+        "truncated": (tmp_path / "truncated.ckpt", "not a torch.save zip archive"),
+        "pickle payload": (tmp_path / "payload.ckpt", "not a readable checkpoint"),
+        "foreign": (tmp_path / "foreign.ckpt", "not a pinowave checkpoint"),
+    }
+    files["garbage"][0].write_text("not a checkpoint")
+    files["truncated"][0].write_bytes(good.read_bytes()[:2000])
+    torch.save({"state_dict": Payload()}, files["pickle payload"][0])
+    torch.save({"state_dict": {}}, files["foreign"][0])
+    tracking_uri = config_dict["mlflow"]["tracking_uri"]
+    runs_before = len(mlflow.MlflowClient(tracking_uri).search_runs(
+        [e.experiment_id for e in mlflow.MlflowClient(tracking_uri).search_experiments()]))
+    capsys.readouterr()
+    for name, (path, expected) in files.items():
+        for subcommand in ("test", "fit"):
+            code, _, err = run_cli([subcommand, "--config", str(config), "--ckpt_path", str(path)], capsys)
+            assert code == 2, (name, err)
+            lines = err.strip().splitlines()
+            assert len(lines) == 1 and lines[0].startswith("pinowave: error: ") and expected in lines[0], (name, err)
+    assert not (tmp_path / "executed").exists()
+    client = mlflow.MlflowClient(tracking_uri)
+    assert len(client.search_runs([e.experiment_id for e in client.search_experiments()])) == runs_before
+
+
+def test_a_setting_that_contradicts_the_checkpoint_is_named(store, tmp_path, capsys):
+    config = write_config(tmp_path / "c.yaml", tiny_config(store, tmp_path, trainer={"max_epochs": 1}))
+    checkpoint = fit_from_config(config).best_checkpoint
+    capsys.readouterr()
+    stored_width = torch.load(checkpoint, weights_only=True)["hyper_parameters"]["width"]
+    code, _, err = run_cli(
+        ["test", "--config", str(config), "--ckpt_path", str(checkpoint), "--model.width", str(stored_width + 3)], capsys
+    )
+    assert code == 0, err
+    assert (
+        f"pinowave: warning: model.width = {stored_width + 3} differs from the checkpoint's {stored_width}" in err
+    )

@@ -47,7 +47,7 @@ from pinowave.tracking.settings import MlflowSettings, resolve_tracking_uri
 from pinowave.tracking.summary import print_summary
 from pinowave.training.callbacks import BEST_EPOCH_KEY, BEST_PREFIX, EPOCHS_RUN_KEY, FitHistory
 from pinowave.training.errors import TrainingConfigError, one_line, user_errors
-from pinowave.training.module import PINOModule, load_checkpoint
+from pinowave.training.module import PINOModule, load_checkpoint, read_checkpoint
 
 __all__ = ["FitResult", "PinowaveCLI", "main"]
 
@@ -170,14 +170,29 @@ class PinowaveCLI(LightningCLI):
         if not subcommand:
             return
         ckpt_path = self.config[subcommand].get("ckpt_path")
-        if not ckpt_path or not Path(ckpt_path).is_file():
+        if not ckpt_path:
             return
-        checkpoint = torch.load(ckpt_path, weights_only=True, map_location="cpu", mmap=True)
+        # checked here, before any MLflow run exists: a bad file leaves nothing behind
+        checkpoint = read_checkpoint(str(ckpt_path))
         hparams = dict(checkpoint.get("hyper_parameters", {}))
         for name in ("_instantiator", "_class_path", "case", *LINKED_MODEL_ARGUMENTS):
             hparams.pop(name, None)
-        if hparams:
-            self.config = self.parser.parse_object({subcommand: {"model": hparams}}, self.config)
+        if not hparams:
+            return
+        # The network must be the checkpoint's; a setting given on the command line or in a
+        # config that says otherwise is overridden, and the user is told so.
+        given = self.config[subcommand].get("model") or {}
+        defaults = self._subcommand_parsers[subcommand].get_defaults().get("model") or {}
+        for name, stored in sorted(hparams.items()):
+            value = given.get(name) if hasattr(given, "get") else None
+            default = defaults.get(name) if hasattr(defaults, "get") else None
+            if value is not None and value != default and value != stored:
+                print(
+                    f"pinowave: warning: model.{name} = {value!r} differs from the checkpoint's {stored!r} "
+                    f"({ckpt_path}); using the checkpoint's",
+                    file=sys.stderr,
+                )
+        self.config = self.parser.parse_object({subcommand: {"model": hparams}}, self.config)
 
     # ------------------------------------------------------------------ trainer
     def instantiate_trainer(self, **kwargs: Any) -> Any:

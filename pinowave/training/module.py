@@ -9,7 +9,9 @@ Batches are the dicts of :mod:`pinowave.data.datamodule`.
 from __future__ import annotations
 
 import pickle
+import zipfile
 import time
+from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
@@ -308,13 +310,30 @@ def load_checkpoint(path: str) -> tuple[PINOModule, dict[str, Any]]:
     Raises:
         CheckpointError: If the file cannot be read as a pinowave checkpoint.
     """
+    checkpoint = read_checkpoint(path)
+    module = PINOModule.load_from_checkpoint(path, map_location="cpu", weights_only=True)
+    return module.eval(), dict(checkpoint[DATA_LAYOUT_KEY])
+
+
+def read_checkpoint(path: str) -> dict[str, Any]:
+    """The contents of a pinowave checkpoint file, read safely (``weights_only``, memory-mapped).
+
+    The one loader of fit, test and reconstruct: a missing, truncated or foreign file, or a
+    pickle payload (which ``weights_only`` refuses to execute), is a one-line error.
+
+    Raises:
+        CheckpointError: Naming the file and what is wrong with it.
+    """
+    if not Path(path).is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    if not zipfile.is_zipfile(path):  # what torch.save writes; a truncated one has no central directory
+        raise CheckpointError(f"{path}: not a readable checkpoint (not a torch.save zip archive: truncated or another kind of file)")
     try:
         checkpoint = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
-    except (OSError, RuntimeError, pickle.UnpicklingError, ValueError) as error:
+    except (OSError, RuntimeError, EOFError, pickle.UnpicklingError, ValueError, AttributeError) as error:
         reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
         raise CheckpointError(f"{path}: not a readable checkpoint ({reason})") from None
     layout = checkpoint.get(DATA_LAYOUT_KEY) if isinstance(checkpoint, dict) else None
     if layout is None or "hyper_parameters" not in checkpoint:
         raise CheckpointError(f"{path}: not a pinowave checkpoint (no {DATA_LAYOUT_KEY!r} entry)")
-    module = PINOModule.load_from_checkpoint(path, map_location="cpu", weights_only=True)
-    return module.eval(), dict(layout)
+    return checkpoint
