@@ -83,6 +83,11 @@ CASE_FIELDS: dict[str, tuple[str, ...]] = {
 PART_SUFFIX = ".part"
 _PROGRESS_GROUP = "_progress"
 _PENDING, _WRITTEN, _DROPPED = 0, 1, 2
+# No raw-data chunk cache in the writer: a chunk (one sample of a field) then goes to the
+# disk inside the assignment, where a full disk raises; from HDF5's cache it would be
+# written when an object is freed, where h5py can only print the error (and, on a full
+# disk, the process may crash at exit).
+_WRITE_THROUGH: dict[str, Any] = {"rdcc_nbytes": 0}
 _UNIFORM_GRID_RTOL = 1e-6
 
 _FIELD_INFO: dict[str, tuple[tuple[str, ...], str, str]] = {
@@ -554,13 +559,13 @@ def _read_layout(file: h5py.File, where: str) -> StoreLayout:
     return layout
 
 
-def _open_hdf5(path: Path, mode: str, where: str) -> h5py.File:
+def _open_hdf5(path: Path, mode: str, where: str, **options: Any) -> h5py.File:
     if not path.exists():
         raise StoreError(f"{where}: no such file")
     if not path.is_file() or not h5py.is_hdf5(path):
         raise StoreError(f"{where}: not an HDF5 file")
     try:
-        return h5py.File(path, mode)
+        return h5py.File(path, mode, **options)
     except OSError as error:
         reason = str(error).splitlines()[0] if str(error) else type(error).__name__
         raise StoreError(f"{where}: cannot be opened ({reason})") from None
@@ -1008,7 +1013,7 @@ class WaveStoreWriter:
         if self.part_path.exists() and self.overwrite and not self._partial_file_matches():
             self.part_path.unlink()
         if self.part_path.exists():
-            file = _open_hdf5(self.part_path, "r+", where)
+            file = _open_hdf5(self.part_path, "r+", where, **_WRITE_THROUGH)
             try:
                 if _PROGRESS_GROUP not in file or "status" not in file[_PROGRESS_GROUP]:
                     raise StoreError(f"{where}: partial file has no progress record; delete it or pass --overwrite")
@@ -1046,7 +1051,7 @@ class WaveStoreWriter:
                 raise StoreError(f"{self.path}: cannot create its folder ({_io_reason(error)})") from None
             self._check_free_space(self.layout.data_bytes())
             try:
-                file = h5py.File(self.part_path, "w")
+                file = h5py.File(self.part_path, "w", **_WRITE_THROUGH)
             except OSError as error:
                 raise StoreError(f"{where}: cannot be created ({_io_reason(error)})") from None
             try:
@@ -1112,7 +1117,7 @@ class WaveStoreWriter:
             self._file = None
             raise self._io_error(error, "closing the file") from None
         self._file = None
-        self._file = file = _open_hdf5(self.part_path, "r+", where)
+        self._file = file = _open_hdf5(self.part_path, "r+", where, **_WRITE_THROUGH)
         if progress.checksums is None:
             return np.zeros(0, dtype=np.int64)
         names = self.layout.fields
@@ -1249,6 +1254,10 @@ class WaveStoreWriter:
         order = np.argsort(indices)
         sorted_indices = indices[order]
         contiguous = sorted_indices.size and sorted_indices[-1] - sorted_indices[0] + 1 == sorted_indices.size
+        needed = sum(values.nbytes for values in arrays.values())
+        free = _free_bytes(self.part_path.parent)
+        if 0 <= free < needed:
+            raise self._io_error(OSError(28, f"No space left on device: {needed} bytes to write"), "writing samples")
         try:
             for name, values in arrays.items():
                 if contiguous:
