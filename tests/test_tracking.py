@@ -124,3 +124,35 @@ def test_disabled_tracking_writes_no_store(tmp_path, monkeypatch):
     result = fit_from_config(tiny_config(store, tmp_path, trainer={"max_epochs": 1}))
     assert result.mlflow_run_id is None and result.model_uri is None
     assert not (tmp_path / "mlflow.db").exists() and not (tmp_path / "mlruns").exists()
+
+
+def _closed_port() -> int:
+    import socket
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+def test_an_unreachable_tracking_server_is_one_line_within_seconds(tmp_path, capsys):
+    import time
+
+    from _training_fixtures import tiny_config, write_config, write_store
+
+    from pinowave.cli import main as pinowave_main
+    from pinowave.tracking.settings import TrackingUnavailable, check_tracking_server
+
+    uri = f"http://127.0.0.1:{_closed_port()}"
+    started = time.monotonic()
+    with pytest.raises(TrackingUnavailable, match=rf"mlflow.tracking_uri {uri}: no MLflow server answers within 5 s"):
+        check_tracking_server(uri)
+    assert time.monotonic() - started < 6
+    check_tracking_server("sqlite:///not-checked.db")  # only servers are checked
+
+    store = write_store(tmp_path / "tiny.h5")
+    config = write_config(tmp_path / "c.yaml", tiny_config(store, tmp_path, tracking_uri=uri))
+    capsys.readouterr()
+    assert pinowave_main(["fit", "--config", str(config)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(f"pinowave: error: mlflow.tracking_uri {uri}: no MLflow server answers")
+    assert not any("Traceback" in line for line in err)

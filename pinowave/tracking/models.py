@@ -120,8 +120,10 @@ def load_logged_model(model_uri: str, tracking_uri: str | None = None) -> tuple[
     from mlflow.exceptions import MlflowException
     from mlflow.models import Model
 
-    from pinowave.tracking.settings import resolve_tracking_uri
+    from pinowave.tracking.settings import check_tracking_server, resolve_tracking_uri
 
+    if model_uri.startswith(("runs:/", "models:/")):
+        check_tracking_server(resolve_tracking_uri(tracking_uri))
     previous = mlflow.get_tracking_uri()
     mlflow.set_tracking_uri(resolve_tracking_uri(tracking_uri))
     try:

@@ -11,7 +11,7 @@ import yaml
 from mlflow.entities import Param
 
 from pinowave.tracking.logger import EpochMLFlowLogger, flatten_config
-from pinowave.tracking.settings import MlflowSettings, resolve_tracking_uri
+from pinowave.tracking.settings import MlflowSettings, check_tracking_server, resolve_tracking_uri
 
 __all__ = ["CONFIG_ARTIFACT", "existing_run", "start_run"]
 
@@ -46,6 +46,7 @@ def start_run(
     Returns:
         A logger bound to the run (``logger.run_id``).
     """
+    check_tracking_server(resolve_tracking_uri(settings.tracking_uri))
     all_tags = {str(k): str(v) for k, v in {**settings.tags, **(tags or {})}.items()}
     logger = EpochMLFlowLogger(
         experiment_name=settings.experiment_name,

@@ -13,9 +13,23 @@ MLflow stores the run artifacts of that store under ``./mlruns/<experiment id>/`
 from __future__ import annotations
 
 import os
+import urllib.error
+import urllib.request
 from dataclasses import dataclass, field
 
-__all__ = ["DEFAULT_TRACKING_URI", "TRACKING_URI_ENV", "MlflowSettings", "resolve_tracking_uri", "ui_command"]
+__all__ = [
+    "DEFAULT_TRACKING_URI",
+    "SERVER_CHECK_TIMEOUT_S",
+    "TRACKING_URI_ENV",
+    "MlflowSettings",
+    "TrackingUnavailable",
+    "check_tracking_server",
+    "resolve_tracking_uri",
+    "ui_command",
+]
+
+SERVER_CHECK_TIMEOUT_S = 5.0
+"""Seconds a tracking server has to answer before a run starts."""
 
 DEFAULT_TRACKING_URI = "sqlite:///mlflow.db"
 TRACKING_URI_ENV = "MLFLOW_TRACKING_URI"
@@ -74,3 +88,36 @@ def ui_command(tracking_uri: str) -> str:
     if tracking_uri.startswith(("http://", "https://")):
         return f"open {tracking_uri} in a browser"
     return f"mlflow ui --backend-store-uri {tracking_uri}"
+
+
+class TrackingUnavailable(RuntimeError):
+    """The tracking server does not answer (one line naming the URI and the reason)."""
+
+
+def check_tracking_server(tracking_uri: str, timeout: float = SERVER_CHECK_TIMEOUT_S) -> None:
+    """Fail fast if an ``http(s)://`` tracking server does not answer its health check.
+
+    MLflow's own client retries a refused connection for minutes before it gives up (issue
+    12 measured 254 s); this one request answers in at most ``timeout`` seconds. Database
+    and file URIs are not checked here (they fail at once by themselves). Once a run has
+    started, an outage is handled by the logger (a warning, training goes on).
+
+    Raises:
+        TrackingUnavailable: The server refused, timed out or answered with an error.
+    """
+    if not tracking_uri.startswith(("http://", "https://")):
+        return
+    url = tracking_uri.rstrip("/") + "/health"
+    try:
+        with urllib.request.urlopen(url, timeout=timeout) as response:  # noqa: S310 - http(s) only
+            response.read(64)
+    except urllib.error.HTTPError as error:
+        if error.code in (401, 403):  # an authenticating proxy answers: the server is there
+            return
+        raise TrackingUnavailable(f"mlflow.tracking_uri {tracking_uri}: the server answered HTTP {error.code} at /health") from None
+    except (urllib.error.URLError, OSError) as error:
+        reason = getattr(error, "reason", error)
+        raise TrackingUnavailable(
+            f"mlflow.tracking_uri {tracking_uri}: no MLflow server answers within {timeout:g} s ({reason}); "
+            "start it or fix the tracking URI"
+        ) from None

@@ -33,6 +33,7 @@ def user_errors() -> tuple[type[BaseException], ...]:
     from pinowave.models import PINOError
     from pinowave.physics.constants import PhysicsInputError
     from pinowave.tracking.models import ModelLoadError
+    from pinowave.tracking.settings import TrackingUnavailable
     from pinowave.training.loss import LossInputError
 
     return (
@@ -47,6 +48,7 @@ def user_errors() -> tuple[type[BaseException], ...]:
         MetricInputError,
         PhysicsInputError,
         ModelLoadError,
+        TrackingUnavailable,
     )
 
 
