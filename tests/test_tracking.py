@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import csv
+from pathlib import Path
 import io
 
-import mlflow.pytorch
+import mlflow.artifacts
+import mlflow.pyfunc
 import numpy as np
 import pytest
 import torch
@@ -87,15 +89,24 @@ def test_logged_model_loads_with_mlflow_and_matches_the_best_checkpoint(run, tra
     run_id = info.info.run_id
     assert trained_run.result.model_uri == f"runs:/{run_id}/model"
     mlflow.set_tracking_uri(trained_run.tracking_uri)
-    logged = mlflow.pytorch.load_model(f"runs:/{run_id}/model", weights_only=False)
-    registered = mlflow.pytorch.load_model("models:/tiny-pino/1", weights_only=False)
+    logged = mlflow.pyfunc.load_model(f"runs:/{run_id}/model")
+    registered = mlflow.pyfunc.load_model("models:/tiny-pino/1")
     checkpointed, layout = load_checkpoint(trained_run.result.best_checkpoint)
     data = WaveDataModule(str(trained_run.store), batch_size=3)
     measurements = next(iter(data.test_dataloader()))["input"]
     with torch.no_grad():
         expected = checkpointed(measurements)
-        torch.testing.assert_close(logged(measurements), expected)
-        torch.testing.assert_close(registered(measurements), expected)
+        torch.testing.assert_close(torch.from_numpy(logged.predict(measurements.numpy())), expected)
+        torch.testing.assert_close(torch.from_numpy(registered.predict(measurements.numpy())), expected)
+    # an MLflow 3 LoggedModel of the run: listed as its output, with the model's params
+    [model] = client.search_logged_models(experiment_ids=[info.info.experiment_id])
+    assert model.source_run_id == run_id and model.name == "model" and model.status.to_int() == 2  # READY
+    assert model.params["layers"] == "1"
+    assert [output.model_id for output in client.get_run(run_id).outputs.model_outputs] == [model.model_id]
+    # weights and config only: the files load with weights_only=True, no pickle anywhere
+    folder = Path(mlflow.artifacts.download_artifacts(f"runs:/{run_id}/model"))
+    torch.load(folder / "data" / "pinowave" / "weights.pt", weights_only=True)
+    assert not list(folder.rglob("*.pkl")) and "pytorch" not in (folder / "MLmodel").read_text()
     module, metadata = load_logged_model(f"runs:/{run_id}/model", trained_run.tracking_uri)
     assert metadata["data"] == layout == data.layout()
     assert metadata["model"]["layers"] == 1
@@ -156,3 +167,30 @@ def test_an_unreachable_tracking_server_is_one_line_within_seconds(tmp_path, cap
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith(f"pinowave: error: mlflow.tracking_uri {uri}: no MLflow server answers")
     assert not any("Traceback" in line for line in err)
+
+
+class _PayloadModule(torch.nn.Module):
+    """A module whose unpickling would run a command: what a hostile model file can hold."""
+
+    marker = ""
+
+    def __reduce_ex__(self, protocol):
+        import os
+
+        return (os.system, (f"touch {self.marker}",))
+
+
+def test_a_pickled_model_is_refused_and_its_payload_never_runs(tmp_path):
+    import mlflow.pytorch
+
+    module = _PayloadModule()
+    module.marker = str(tmp_path / "executed")
+    folder = tmp_path / "old-model"
+    mlflow.pytorch.save_model(
+        module, str(folder), serialization_format="pickle", metadata={"pinowave": {"model": {}, "data": {}}},
+        pip_requirements=["torch"],
+    )
+    with pytest.raises(ModelLoadError, match="pickled-module model of pinowave 0.1, not loaded") as caught:
+        load_logged_model(str(folder))
+    assert "\n" not in str(caught.value) and "checkpoint" in str(caught.value)
+    assert not (tmp_path / "executed").exists()

@@ -1,20 +1,25 @@
-"""The trained reconstructor as an MLflow model: log it with a run, load it back.
+"""The trained reconstructor as an MLflow 3 LoggedModel: log it with a run, load it back.
 
-The model is saved in MLflow's pickle format (``serialization_format="pickle"``), not the
-``torch.export`` format that MLflow 3 picks by default: exporting traces ``forward`` into a
-graph, which the complex FFT layers of a PINO and the variable batch size do not survive.
-Pickle stores the module by reference to its classes, so loading needs pinowave installed,
-and it needs trust in the store (pickle runs code); MLflow refuses it when
-``MLFLOW_ALLOW_MODEL_CODE_EXECUTION=false``.
+The model is MLflow's ``python_function`` flavor with pinowave as its loader module
+(:mod:`pinowave.tracking.pyfunc`): a state dict (``weights.pt``, read with
+``torch.load(weights_only=True)``) and the constructor config (``config.json``). No pickle is
+written or read, so loading a model from a shared server or registry runs no code from it,
+and a model outlives a refactor that moves classes. (``mlflow.pytorch`` would pickle the
+module, or ``torch.export`` it, which the PINO's FFT layers and variable batch do not survive.)
+
+The model is a LoggedModel of its run's experiment (``name="model"``, ``source_run_id`` the
+run, the model's hyperparameters as its params, linked as the run's output), so the run page
+lists it under "Logged models" and ``runs:/<run_id>/model`` resolves to it.
 
 Everything that a measurement file must match (case, grid, sensors, subsampling) is saved
-as the model's MLflow ``metadata`` under the key ``"pinowave"``.
+as the model's MLflow ``metadata`` under the key ``"pinowave"`` and in ``config.json``.
 """
 
 from __future__ import annotations
 
-import os
+import json
 import tempfile
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -23,11 +28,25 @@ import torch
 __all__ = ["MODEL_ARTIFACT_PATH", "ModelLoadError", "load_logged_model", "log_model"]
 
 MODEL_ARTIFACT_PATH = "model"
-"""Artifact folder of the model in its run: ``runs:/<run_id>/model``."""
+"""Name of the LoggedModel of a run: ``runs:/<run_id>/model``."""
+_LOADER_MODULE = "pinowave.tracking.pyfunc"
+_DATA_FOLDER = "pinowave"
 
 
 class ModelLoadError(RuntimeError):
     """An MLflow model URI that cannot be resolved or is not a pinowave model (one-line message)."""
+
+
+def _flat_params(values: dict[str, Any], prefix: str = "") -> dict[str, str]:
+    flat: dict[str, str] = {}
+    for key, value in values.items():
+        if key.startswith("_"):
+            continue
+        if isinstance(value, dict):
+            flat.update(_flat_params(value, f"{prefix}{key}."))
+        else:
+            flat[f"{prefix}{key}"] = json.dumps(value) if isinstance(value, (list, tuple)) else str(value)
+    return flat
 
 
 def log_model(
@@ -39,50 +58,73 @@ def log_model(
     input_shape: tuple[int, int],
     output_shape: tuple[int, int],
     registered_model_name: str | None = None,
+    input_example: np.ndarray | None = None,
 ) -> str:
-    """Save ``module`` as an MLflow pytorch model into the artifacts of ``run_id``.
+    """Save ``module`` as a LoggedModel of ``run_id``: weights plus config, no pickle.
 
     Uses the client API only (no fluent ``mlflow.start_run``), so it neither depends on nor
     disturbs an active run or experiment of the calling process (an Optuna study's parent
     run, for instance).
 
     Args:
-        module: The model to log; ``module(measurements)`` returns eta.
+        module: The reconstructor to log (:class:`~pinowave.training.reconstructor.WaveReconstructor`).
         tracking_uri: MLflow tracking URI of the run.
-        run_id: The run that receives the model.
-        metadata: JSON-serialisable description saved as ``metadata["pinowave"]``.
+        run_id: The run that the model comes from.
+        metadata: ``{"model": PINOModule hyperparameters, "data": data layout}``, saved as
+            ``metadata["pinowave"]`` and as the model's ``config.json``.
         input_shape: Shape of one sample's measurements, for the model signature.
         output_shape: Shape of one reconstructed field ``(nx, nt)``.
-        registered_model_name: Also register the model under this name.
+        registered_model_name: Also register the model under this name (a new version).
+        input_example: One batch of measurements ``(1, *input_shape)``, saved with the model.
 
     Returns:
         The model URI, ``runs:/<run_id>/model``.
     """
-    import mlflow.pytorch
+    import mlflow.pyfunc
     from mlflow import MlflowClient
+    from mlflow.entities import LoggedModelOutput
     from mlflow.models import ModelSignature
     from mlflow.types import Schema, TensorSpec
 
     from pinowave import __version__
+    from pinowave.tracking.pyfunc import write_model_folder
 
     signature = ModelSignature(
         inputs=Schema([TensorSpec(np.dtype(np.float32), (-1, *input_shape), "measurements")]),
         outputs=Schema([TensorSpec(np.dtype(np.float32), (-1, *output_shape), "eta")]),
     )
     client = MlflowClient(tracking_uri)
-    with tempfile.TemporaryDirectory(prefix="pinowave-model-") as scratch:
-        local = os.path.join(scratch, MODEL_ARTIFACT_PATH)
-        mlflow.pytorch.save_model(
-            module.cpu().eval(),
-            local,
-            serialization_format="pickle",
-            signature=signature,
-            metadata={"pinowave": metadata},
-            # Listing requirements skips MLflow's inference, which would re-import and re-run
-            # the model in a subprocess.
-            pip_requirements=[f"torch=={torch.__version__.split('+')[0]}", f"pinowave=={__version__}"],
-        )
-        client.log_artifacts(run_id, local, MODEL_ARTIFACT_PATH)
+    run = client.get_run(run_id)
+    logged = client.create_logged_model(
+        run.info.experiment_id,
+        name=MODEL_ARTIFACT_PATH,
+        source_run_id=run_id,
+        params=_flat_params(metadata.get("model", {})),
+        tags={"pinowave.case": str(metadata.get("model", {}).get("case", "")), "pinowave.version": __version__},
+        model_type="pinowave PINO",
+    )
+    try:
+        with tempfile.TemporaryDirectory(prefix="pinowave-model-") as scratch:
+            data = Path(scratch) / _DATA_FOLDER
+            write_model_folder(data, module, metadata)
+            local = Path(scratch) / MODEL_ARTIFACT_PATH
+            mlflow.pyfunc.save_model(
+                str(local),
+                loader_module=_LOADER_MODULE,
+                data_path=str(data),
+                signature=signature,
+                input_example=input_example,
+                metadata={"pinowave": metadata},
+                # Listing requirements skips MLflow's inference, which would re-import and
+                # re-run the model in a subprocess.
+                pip_requirements=[f"torch>={torch.__version__.split('+')[0]}", f"pinowave=={__version__}"],
+            )
+            client.log_model_artifacts(logged.model_id, str(local))
+    except BaseException:
+        client.finalize_logged_model(logged.model_id, "FAILED")
+        raise
+    client.finalize_logged_model(logged.model_id, "READY")
+    client.log_outputs(run_id, [LoggedModelOutput(logged.model_id, step=0)])
     model_uri = f"runs:/{run_id}/{MODEL_ARTIFACT_PATH}"
     if registered_model_name:
         from mlflow.exceptions import MlflowException
@@ -91,35 +133,37 @@ def log_model(
             client.create_registered_model(registered_model_name)
         except MlflowException:
             pass  # already registered: add a new version below
-        run = client.get_run(run_id)
         client.create_model_version(
-            registered_model_name,
-            source=f"{run.info.artifact_uri}/{MODEL_ARTIFACT_PATH}",
-            run_id=run_id,
+            registered_model_name, source=f"models:/{logged.model_id}", run_id=run_id, model_id=logged.model_id
         )
     return model_uri
 
 
 def load_logged_model(model_uri: str, tracking_uri: str | None = None) -> tuple[torch.nn.Module, dict[str, Any]]:
-    """Load a model logged by :func:`log_model` and its pinowave metadata.
+    """The reconstructor of a logged model (eval mode, CPU) and its ``"pinowave"`` metadata.
+
+    Reads the weights with ``weights_only=True``; no code from the model is run. A model
+    logged by pinowave 0.1 (a pickled module) is refused with a one-line message naming the
+    safe replacement, the run's checkpoint.
 
     Args:
-        model_uri: ``runs:/<run_id>/model``, ``models:/<name>/<version>`` or a local path of
-            a saved MLflow model.
+        model_uri: ``runs:/<run_id>/model``, ``models:/<name>/<version>``,
+            ``models:/<name>@<alias>``, ``models:/<model_id>`` or a local model folder.
         tracking_uri: Tracking URI to resolve ``runs:/`` and ``models:/`` against; ``None``
             uses :func:`pinowave.tracking.settings.resolve_tracking_uri`.
 
     Returns:
-        ``(module, metadata)``: the module in eval mode on the CPU and ``metadata["pinowave"]``.
+        ``(reconstructor, metadata)``; ``metadata["data"]`` is the data layout of training.
 
     Raises:
-        ModelLoadError: If the URI cannot be resolved or holds no pinowave model.
+        ModelLoadError: If the URI cannot be resolved or is not a pinowave model.
     """
     import mlflow
-    import mlflow.pytorch
+    from mlflow.artifacts import download_artifacts
     from mlflow.exceptions import MlflowException
     from mlflow.models import Model
 
+    from pinowave.tracking.pyfunc import ModelFolderError, load_model_folder
     from pinowave.tracking.settings import check_tracking_server, resolve_tracking_uri
 
     if model_uri.startswith(("runs:/", "models:/")):
@@ -127,19 +171,29 @@ def load_logged_model(model_uri: str, tracking_uri: str | None = None) -> tuple[
     previous = mlflow.get_tracking_uri()
     mlflow.set_tracking_uri(resolve_tracking_uri(tracking_uri))
     try:
-        metadata = (Model.load(model_uri).metadata or {}).get("pinowave")
+        model = Model.load(model_uri)
+        metadata = (model.metadata or {}).get("pinowave")
         if metadata is None:
             raise ModelLoadError(f"{model_uri}: not a pinowave model (no 'pinowave' metadata in MLmodel)")
-        # The pickle format needs weights_only=False: it stores the module itself, whose
-        # classes torch's weights-only unpickler does not accept.
-        module = mlflow.pytorch.load_model(model_uri, map_location="cpu", weights_only=False)
+        pyfunc = model.flavors.get("python_function", {})
+        if pyfunc.get("loader_module") != _LOADER_MODULE:
+            raise ModelLoadError(
+                f"{model_uri}: a pickled-module model of pinowave 0.1, not loaded (unpickling runs code from the "
+                "file); use the run's checkpoint instead (pinowave reconstruct --model <the run's tag "
+                "pinowave.checkpoint_dir>/best-*.ckpt), or log it again from that checkpoint"
+            )
+        with tempfile.TemporaryDirectory(prefix="pinowave-model-") as scratch:
+            local = download_artifacts(artifact_uri=f"{model_uri.rstrip('/')}/{pyfunc['data']}", dst_path=scratch)
+            module, _ = load_model_folder(local)
     except MlflowException as error:
         raise ModelLoadError(f"{model_uri}: {_first_line(error.message)}") from None
+    except ModelFolderError as error:
+        raise ModelLoadError(f"{model_uri}: {error}") from None
     except OSError as error:
         raise ModelLoadError(f"{model_uri}: {error}") from None
     finally:
         mlflow.set_tracking_uri(previous)
-    return module.eval(), metadata
+    return module, metadata
 
 
 def _first_line(text: str) -> str:

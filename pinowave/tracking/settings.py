@@ -48,7 +48,8 @@ class MlflowSettings:
         run_name: Name shown in the MLflow UI; ``None`` lets MLflow choose one.
         tags: Extra run tags, e.g. ``{"case": "buoy", "purpose": "paper"}``.
         log_model: Log the best weights as an MLflow model at the end of ``fit``, loadable by
-            ``pinowave reconstruct --model runs:/<run_id>/model`` and ``mlflow.pytorch.load_model``.
+            ``pinowave reconstruct --model runs:/<run_id>/model`` and ``mlflow.pyfunc.load_model``
+            (a LoggedModel of weights and config, no pickle: ``pinowave.tracking.models``).
         registered_model_name: Also register that model under this name in the model registry.
         panel_samples: Sample ids (the ``sample`` coordinate of the file) of the test samples
             drawn as reconstruction panels; ``None`` draws the test samples with the median and

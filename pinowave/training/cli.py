@@ -376,14 +376,16 @@ class PinowaveCLI(LightningCLI):
         hparams = {k: v for k, v in model.hparams.items() if not k.startswith("_")}
         metadata = {"model": hparams, "data": layout}
         settings = self.mlflow_settings
+        example = datamodule.dataset("train")[0]["input"]
         return log_model(
             model.reconstructor,
             tracking_uri=self.tracking_uri,
             run_id=self.mlflow_logger.run_id,
             metadata=metadata,
-            input_shape=tuple(datamodule.dataset("train")[0]["input"].shape),
+            input_shape=tuple(example.shape),
             output_shape=(datamodule.nx, datamodule.nt),
             registered_model_name=settings.registered_model_name,
+            input_example=example.numpy()[None].astype("float32"),
         )
 
     def _print_summary(self, title: str, result: FitResult) -> None:

@@ -2,7 +2,7 @@
 
 :class:`WaveReconstructor` is what a checkpoint's LightningModule holds and what is logged
 as the MLflow model, so ``pinowave reconstruct``, the test step and
-``mlflow.pytorch.load_model(...)(measurements)`` all compute the same fields.
+``mlflow.pyfunc.load_model(...).predict(measurements)`` all compute the same fields.
 """
 
 from __future__ import annotations
