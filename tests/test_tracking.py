@@ -194,3 +194,21 @@ def test_a_pickled_model_is_refused_and_its_payload_never_runs(tmp_path):
         load_logged_model(str(folder))
     assert "\n" not in str(caught.value) and "checkpoint" in str(caught.value)
     assert not (tmp_path / "executed").exists()
+
+
+def test_runs_open_in_the_model_training_view(run, trained_run, capsys):
+    """MLflow 3 shows untagged experiments as GenAI; pinowave's are tagged as model training."""
+    from pinowave.tracking.settings import run_page_url
+    from pinowave.tracking.summary import print_summary
+
+    client, info = run
+    experiment = client.get_experiment(info.info.experiment_id)
+    assert experiment.tags["mlflow.experimentKind"] == "custom_model_development"
+    url = run_page_url(trained_run.tracking_uri, info.info.experiment_id, info.info.run_id)
+    assert url == (
+        f"http://127.0.0.1:5000/#/experiments/{info.info.experiment_id}/runs/{info.info.run_id}"
+        "?workflowType=machine_learning"
+    )
+    assert run_page_url("http://tracking:5000/", "3", "abc").startswith("http://tracking:5000/#/experiments/3/runs/abc?")
+    print_summary("pinowave fit", metrics={}, facts={}, tracking_uri=trained_run.tracking_uri, run_id=info.info.run_id)
+    assert f"run page: {url}" in capsys.readouterr().out

@@ -19,14 +19,24 @@ from dataclasses import dataclass, field
 
 __all__ = [
     "DEFAULT_TRACKING_URI",
+    "EXPERIMENT_KIND_TAG",
+    "MODEL_TRAINING_KIND",
     "SERVER_CHECK_TIMEOUT_S",
     "TRACKING_URI_ENV",
     "MlflowSettings",
     "TrackingUnavailable",
     "check_tracking_server",
     "resolve_tracking_uri",
+    "run_page_url",
     "ui_command",
 ]
+
+EXPERIMENT_KIND_TAG = "mlflow.experimentKind"
+"""Experiment tag that MLflow 3's UI reads to choose its view (GenAI or model training)."""
+MODEL_TRAINING_KIND = "custom_model_development"
+"""Its value for model training: the Runs table and metric charts instead of traces."""
+LOCAL_UI_ADDRESS = "http://127.0.0.1:5000"
+"""Where ``mlflow ui`` serves a local store by default."""
 
 SERVER_CHECK_TIMEOUT_S = 5.0
 """Seconds a tracking server has to answer before a run starts."""
@@ -89,6 +99,17 @@ def ui_command(tracking_uri: str) -> str:
     if tracking_uri.startswith(("http://", "https://")):
         return f"open {tracking_uri} in a browser"
     return f"mlflow ui --backend-store-uri {tracking_uri}"
+
+
+def run_page_url(tracking_uri: str, experiment_id: str, run_id: str) -> str:
+    """The address of a run's page in the MLflow UI, in its model-training view.
+
+    ``workflowType=machine_learning`` opens the Runs table and metric charts even where the
+    experiment is not tagged (MLflow 3 opens the GenAI view by default). For a local store
+    the address is that of ``mlflow ui`` with its default port (:func:`ui_command`).
+    """
+    base = tracking_uri.rstrip("/") if tracking_uri.startswith(("http://", "https://")) else LOCAL_UI_ADDRESS
+    return f"{base}/#/experiments/{experiment_id}/runs/{run_id}?workflowType=machine_learning"
 
 
 class TrackingUnavailable(RuntimeError):

@@ -10,7 +10,7 @@ from typing import IO, Any
 from rich.console import Console
 from rich.table import Table
 
-from pinowave.tracking.settings import ui_command
+from pinowave.tracking.settings import run_page_url, ui_command
 
 __all__ = ["print_summary"]
 
@@ -66,5 +66,19 @@ def print_summary(
     lines = {name: value for name, value in (paths or {}).items() if value}
     if tracking_uri:
         lines["MLflow UI"] = ui_command(tracking_uri)
+        if run_id:
+            experiment_id = _experiment_of(tracking_uri, run_id)
+            if experiment_id is not None:
+                lines["run page"] = run_page_url(tracking_uri, experiment_id, run_id)
     for name, value in lines.items():
         console.print(f"[bold]{name}:[/] {value}", soft_wrap=True)
+
+
+def _experiment_of(tracking_uri: str, run_id: str) -> str | None:
+    from mlflow import MlflowClient
+    from mlflow.exceptions import MlflowException
+
+    try:
+        return MlflowClient(tracking_uri).get_run(run_id).info.experiment_id
+    except (MlflowException, OSError):  # the summary never fails on tracking
+        return None
