@@ -212,3 +212,20 @@ def test_runs_open_in_the_model_training_view(run, trained_run, capsys):
     assert run_page_url("http://tracking:5000/", "3", "abc").startswith("http://tracking:5000/#/experiments/3/runs/abc?")
     print_summary("pinowave fit", metrics={}, facts={}, tracking_uri=trained_run.tracking_uri, run_id=info.info.run_id)
     assert f"run page: {url}" in capsys.readouterr().out
+
+
+def test_the_data_file_is_a_dataset_input_of_the_run(run, trained_run):
+    from pinowave.tracking.run import file_digest
+
+    client, info = run
+    inputs = client.get_run(info.info.run_id).inputs.dataset_inputs
+    contexts = {}
+    for dataset_input in inputs:
+        tags = {tag.key: tag.value for tag in dataset_input.tags}
+        contexts[tags["mlflow.data.context"]] = (dataset_input.dataset, tags)
+    # the test after fit reads the same file: MLflow keeps one input per dataset and run
+    assert set(contexts) == {"training"}
+    dataset, tags = contexts["training"]
+    assert dataset.name == "tiny.h5" and dataset.digest == file_digest(trained_run.store)
+    assert str(Path(trained_run.store).resolve()) in dataset.source
+    assert tags["pinowave.case"] == "buoy" and tags["pinowave.split_sizes"].endswith("test")

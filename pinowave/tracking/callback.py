@@ -17,9 +17,51 @@ from torch.utils.data import default_collate
 from pinowave.sensors.radar import shadow_mask
 from pinowave.tracking.figures import reconstruction_panel, ssp_heatmap
 
-__all__ = ["TestArtifacts", "write_table"]
+__all__ = ["DatasetInput", "TestArtifacts", "write_table"]
 
 ARTIFACT_DIR = "test"
+
+
+class DatasetInput(Callback):
+    """Record the run's data file as an MLflow dataset input at the start of fit and test.
+
+    Name, source path, content digest (:func:`pinowave.tracking.run.file_digest`), split
+    sizes and case; runs on the same file then share a digest in the "Datasets" column.
+    MLflow keeps one input per dataset and run, so a fit's own test adds nothing; a
+    ``pinowave test`` run records the file with the context ``testing``.
+    """
+
+    def __init__(self) -> None:
+        self.logged: set[tuple[str, str]] = set()
+
+    @rank_zero_only
+    def on_fit_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        self._log(trainer, "training")
+
+    @rank_zero_only
+    def on_test_start(self, trainer: Trainer, pl_module: LightningModule) -> None:
+        self._log(trainer, "testing")
+
+    def _log(self, trainer: Trainer, context: str) -> None:
+        from pinowave.tracking.run import log_dataset_input
+
+        logger, datamodule = trainer.logger, getattr(trainer, "datamodule", None)
+        path = getattr(datamodule, "path", None)
+        if not isinstance(logger, MLFlowLogger) or path is None or getattr(logger, "tracking_lost", False):
+            return
+        if (logger.run_id, context) in self.logged:
+            return
+        try:
+            sizes = {split: int(len(datamodule.store.indices(split))) for split in ("train", "val", "test")}
+            log_dataset_input(
+                logger._tracking_uri, logger.run_id, path, context=context, split_sizes=sizes, case=datamodule.case
+            )
+            self.logged.add((logger.run_id, context))
+        except Exception as error:  # noqa: BLE001 - tracking must not stop training
+            if hasattr(logger, "mark_tracking_lost"):
+                logger.mark_tracking_lost(error, "logging the dataset input")
+            else:
+                raise
 
 
 class TestArtifacts(Callback):

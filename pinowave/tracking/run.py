@@ -95,3 +95,44 @@ def existing_run(tracking_uri: str, run_id: str) -> bool:
         return MlflowClient(tracking_uri).get_run(run_id).info.lifecycle_stage == "active"
     except MlflowException:
         return False
+
+
+def file_digest(path: str | Path) -> str:
+    """Content digest of a data file: the first 32 hex digits of its BLAKE2b hash.
+
+    Reads the whole file (about 1 GB/s), so two runs share a digest exactly when they read
+    the same bytes, whatever the file is called or where it lies.
+    """
+    import hashlib
+
+    with open(path, "rb") as handle:
+        return hashlib.file_digest(handle, "blake2b").hexdigest()[:32]
+
+
+def log_dataset_input(
+    tracking_uri: str, run_id: str, path: str | Path, *, context: str, split_sizes: Mapping[str, int], case: str
+) -> None:
+    """Record the data file of a run as an MLflow dataset input (the run page's "Datasets").
+
+    Args:
+        tracking_uri: Tracking URI of the run.
+        run_id: The run.
+        path: The wave store file; the dataset's name is its file name, its source the
+            absolute path, its digest :func:`file_digest`.
+        context: ``"training"`` (fit) or ``"testing"`` (test), MLflow's ``mlflow.data.context``.
+        split_sizes: Samples per split, recorded as the input tag ``pinowave.split_sizes``.
+        case: ``"buoy"`` or ``"radar"``, the input tag ``pinowave.case``.
+    """
+    from mlflow import MlflowClient
+    from mlflow.data.dataset_source_registry import resolve_dataset_source
+    from mlflow.data.meta_dataset import MetaDataset
+    from mlflow.entities import DatasetInput, InputTag
+
+    path = Path(path).resolve()
+    dataset = MetaDataset(source=resolve_dataset_source(str(path)), name=path.name, digest=file_digest(path))
+    tags = [
+        InputTag("mlflow.data.context", context),
+        InputTag("pinowave.split_sizes", " / ".join(f"{n} {name}" for name, n in split_sizes.items())),
+        InputTag("pinowave.case", case),
+    ]
+    MlflowClient(tracking_uri).log_inputs(run_id, datasets=[DatasetInput(dataset._to_mlflow_entity(), tags)])

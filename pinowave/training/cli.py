@@ -40,7 +40,7 @@ from lightning.pytorch.loggers import MLFlowLogger
 from lightning.pytorch.utilities.rank_zero import rank_zero_only
 
 from pinowave.data.datamodule import WaveDataModule
-from pinowave.tracking.callback import TestArtifacts
+from pinowave.tracking.callback import DatasetInput, TestArtifacts
 from pinowave.tracking.models import log_model
 from pinowave.tracking.run import existing_run, start_run
 from pinowave.tracking.settings import MlflowSettings, resolve_tracking_uri
@@ -205,6 +205,7 @@ class PinowaveCLI(LightningCLI):
             kwargs["logger"] = self._start_tracking(settings, trainer_config) or False
         if self.mlflow_logger is not None:
             callbacks.append(TestArtifacts(panel_samples=settings.panel_samples))
+            callbacks.append(DatasetInput())
         checkpoint = self._get(self.config_init, "checkpoint")
         if checkpoint is not None and checkpoint.dirpath is None:
             checkpoint.dirpath = os.path.realpath(self._checkpoint_dir(trainer_config))
