@@ -1,9 +1,10 @@
 # Paper case B on a CPU: the paper dataset (conf/data/paper.yaml: 1056 samples, 634 / 211 /
 # 211), 50 radar snapshots in, one calibration buoy (x = 972.7 m) in the sensor loss only, a
-# CPU-sized PINO: 7 epochs of 4.4-5 min of training plus ~1 min of validation on 2 idle cores
-# of the development machine (~38 min; results in docs/radar.md).
+# CPU-sized PINO trained for 28 min (trainer.max_time) on 2 cores: 9 epochs of ~190 s plus
+# ~40 s of validation on the development machine (results in docs/radar.md: test SSP(eta)
+# 0.1755, SSP(Phi^s) 0.1438 on the all-mode dataset of the default generator).
 #
-#   pinowave generate --config conf/data/paper.yaml --out data/paper.h5    # once (CPU-heavy)
+#   pinowave generate --config conf/data/paper.yaml --out data/paper.h5    # once (CPU-heavy: ~55 min here)
 #   pinowave fit --config conf/cpu_radar.yaml
 #
 # What makes case B learn is input_normalization: standardize (docs/radar.md): the raw
@@ -16,7 +17,8 @@
 # Paper (n_F 3, m 128, w 64, 805 M weights, 300 epochs max, GPU): test mean SSP(eta) = 0.1341.
 seed_everything: 0
 trainer:
-  max_epochs: 7        # the measured run; the learning rate is constant over these 7 epochs
+  max_epochs: 40
+  max_time: "00:00:28:00"   # the budget: training stops after 28 min (then test); best val checkpoint
   accelerator: cpu
   devices: 1
 model:
@@ -25,8 +27,9 @@ model:
   width: 12
   padding: 12
   input_normalization: standardize
+  potential_window_alpha: 0.5   # taper the outer quarters before the linear Phi^s (docs/loss.md)
   lr: 0.003
-  lr_step_epochs: 7
+  lr_step_epochs: 4    # halved every 4 epochs: ~9 epochs fit in the 28 min
   lr_gamma: 0.5
 data:
   path: data/paper.h5
