@@ -94,6 +94,22 @@ def artifact_paths(client: MlflowClient, run_id: str, path: str | None = None) -
     return found
 
 
+def logged_model_files(client: MlflowClient, run_id: str) -> set[str]:
+    """Files of the run's LoggedModel ``model`` (MLflow 3 keeps them out of the run's artifacts)."""
+    experiment_id = client.get_run(run_id).info.experiment_id
+    models = [m for m in client.search_logged_models(experiment_ids=[experiment_id]) if m.source_run_id == run_id]
+    assert [m.name for m in models] == ["model"], models
+    assert models[0].status.to_int() == 2, models[0].status  # READY
+
+    def files(path: str | None = None) -> set[str]:
+        found = set()
+        for info in client.list_logged_model_artifacts(models[0].model_id, path):
+            found |= files(info.path) if info.is_dir else {info.path}
+        return found
+
+    return {f"model/{path}" for path in files()}
+
+
 def check_logged_model(stack, run_id: str, store: Path) -> None:
     """The run's model loads through the server and reconstructs a sample of the store."""
     import torch
@@ -166,7 +182,8 @@ def test_sweep_two_workers_on_postgres(stack, workspace):
         # the value Optuna keeps is the best validation loss MLflow shows
         assert trial.value == pytest.approx(min(val_loss.values()), rel=1e-6)
         files = artifact_paths(client, run.info.run_id)
-        assert "config.yaml" in files and "model/MLmodel" in files, sorted(files)
+        assert "config.yaml" in files, sorted(files)
+        assert "model/MLmodel" in logged_model_files(client, run.info.run_id)
     # the artifacts went through the server into its artifact store
     stored = list((stack.root / "mlartifacts").rglob("MLmodel"))
     assert len(stored) >= len(trials)
@@ -190,7 +207,8 @@ def test_fit_then_test_tracked_on_the_server(stack, workspace):
     assert "val/ssp_eta" in fit_run.data.metrics
     assert fit_run.data.params["model.width"] == "4"
     files = artifact_paths(client, run_id)
-    assert {"config.yaml", "model/MLmodel"} <= files, sorted(files)
+    assert "config.yaml" in files, sorted(files)
+    assert {"model/MLmodel", "model/data/pinowave/weights.pt"} <= logged_model_files(client, run_id)
     check_logged_model(stack, run_id, store)
 
     checkpoints = sorted((workspace / "checkpoints" / run_id).glob("best-*.ckpt"))
@@ -260,7 +278,7 @@ def test_tracking_server_blip_is_retried(stack, workspace):
     run = client.get_run(run_id)
     assert run.info.status == "FINISHED"
     assert sorted(metric_steps(client, run_id, "val/loss")) == list(range(OUTAGE_EPOCHS))
-    assert "model/MLmodel" in artifact_paths(client, run_id)
+    assert "model/MLmodel" in logged_model_files(client, run_id)
 
 
 def test_tracking_server_outage_keeps_the_trial(stack, workspace):
