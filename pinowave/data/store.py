@@ -567,8 +567,7 @@ def _open_hdf5(path: Path, mode: str, where: str, **options: Any) -> h5py.File:
     try:
         return h5py.File(path, mode, **options)
     except OSError as error:
-        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
-        raise StoreError(f"{where}: cannot be opened ({reason})") from None
+        raise StoreError(f"{where}: cannot be opened ({_io_reason(error)})") from None
 
 
 # ----------------------------------------------------------------------------- reader
@@ -892,8 +891,8 @@ def _megabytes(n_bytes: float) -> str:
 
 
 def _io_reason(error: BaseException) -> str:
-    text = str(error).splitlines()[0] if str(error) else type(error).__name__
-    return text
+    """The first line of an I/O error's message (HDF5's run over several)."""
+    return str(error).splitlines()[0] if str(error) else type(error).__name__
 
 
 def _flatten(value: Any, prefix: str = "") -> dict[str, Any]:
@@ -1111,12 +1110,11 @@ class WaveStoreWriter:
         """
         file, progress = self._require_open()
         where = str(self.part_path)
+        self._file = None
         try:
             file.close()
         except OSError as error:
-            self._file = None
             raise self._io_error(error, "closing the file") from None
-        self._file = None
         self._file = file = _open_hdf5(self.part_path, "r+", where, **_WRITE_THROUGH)
         if progress.checksums is None:
             return np.zeros(0, dtype=np.int64)

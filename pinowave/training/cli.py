@@ -184,8 +184,7 @@ class PinowaveCLI(LightningCLI):
         given = self.config[subcommand].get("model") or {}
         defaults = self._subcommand_parsers[subcommand].get_defaults().get("model") or {}
         for name, stored in sorted(hparams.items()):
-            value = given.get(name) if hasattr(given, "get") else None
-            default = defaults.get(name) if hasattr(defaults, "get") else None
+            value, default = given.get(name), defaults.get(name)
             if value is not None and value != default and value != stored:
                 print(
                     f"pinowave: warning: model.{name} = {value!r} differs from the checkpoint's {stored!r} "
