@@ -19,6 +19,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "test": ("pinowave.training.cli", "main", "test a trained PINO (LightningCLI)"),
     "predict": ("pinowave.training.cli", "main", "predict with a trained PINO (LightningCLI)"),
     "reconstruct": ("pinowave.training.reconstruct", "main", "reconstruct wave fields from a measurement file"),
+    "forecast": ("pinowave.prediction.command", "main", "reconstruct, then forecast the sea after the record (HOSM)"),
     "sweep": ("pinowave.tuning.cli", "sweep_main", "run or join an Optuna hyperparameter study"),
     "sweep-report": ("pinowave.tuning.cli", "report_main", "tabulate a study like paper Table A1"),
 }

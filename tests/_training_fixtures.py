@@ -49,10 +49,13 @@ def write_store(
     nx: int = NX,
     nt: int = NT,
     seed: int = 0,
+    future_steps: int = 0,
 ) -> Path:
-    """Write a 12-sample store (6 train, 3 val, 3 test) and return its path."""
+    """Write a 12-sample store (6 train, 3 val, 3 test) and return its path; with
+    ``future_steps`` the linear seas continue into a recorded future of that many steps."""
     rng = np.random.default_rng(seed)
     x, t = np.arange(nx) * DX, np.arange(nt) * DT
+    t_all = np.arange(nt + future_steps) * DT
     n = len(SPLITS)
     peak_wavelength = np.array([48.0, 64.0] * (n // 2))
     steepness = np.array([0.02, 0.02, 0.04, 0.04] * (n // 4))
@@ -75,10 +78,15 @@ def write_store(
         calibration_index=int(index[2]) if radar else None,
         ground_truth=ground_truth,
         source="pinowave tests",
+        t_future=t_all[nt:] if future_steps else None,
     )
     fields: dict[str, list[np.ndarray]] = {name: [] for name in layout.fields}
     for i in range(n):
-        eta, phis = linear_sea(rng, x, t, peak_wavelength[i], hs[i])
+        eta, phis = linear_sea(rng, x, t_all, peak_wavelength[i], hs[i])
+        if future_steps:
+            fields["eta_future"].append(eta[:, nt:])
+            fields["phis_future"].append(phis[:, nt:])
+        eta, phis = eta[:, :nt], phis[:, :nt]
         if buoys:
             fields["buoy_eta"].append(eta[index])
         if radar:

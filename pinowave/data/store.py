@@ -951,6 +951,25 @@ def _first_layout_difference(stored: StoreLayout, requested: StoreLayout) -> str
     return None
 
 
+def check_output_path(path: Path, *, overwrite: bool) -> None:
+    """StoreError unless ``path`` can become a new output file: not a folder, not existing
+    (unless ``overwrite``), below a writable folder (missing folders are created later).
+
+    Every writer calls it before any work is done, so a bad path costs nothing.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise StoreError(f"{path}: is a folder, expected a file path")
+    if path.exists() and not overwrite:
+        raise StoreError(f"{path}: already exists; pass --overwrite (overwrite=True) to replace it")
+    folder = path.parent
+    existing = next((p for p in (folder, *folder.parents) if p.exists()), None)
+    if existing is not None and not existing.is_dir():
+        raise StoreError(f"{path}: {existing} is a file, not a folder")
+    if existing is not None and not os.access(existing, os.W_OK | os.X_OK):
+        raise StoreError(f"{path}: folder {existing} is not writable")
+
+
 class WaveStoreWriter:
     """Atomic, resumable writer of a wave store.
 
@@ -991,17 +1010,7 @@ class WaveStoreWriter:
         self._file: h5py.File | None = None
         self._progress: _Progress | None = None
         validate_layout(layout, str(self.path))
-        # every check of the output path comes before any work is done
-        if self.path.is_dir():
-            raise StoreError(f"{self.path}: is a folder, expected a file path")
-        if self.path.exists() and not overwrite:
-            raise StoreError(f"{self.path}: already exists; pass --overwrite (overwrite=True) to replace it")
-        folder = self.path.parent
-        existing = next((p for p in (folder, *folder.parents) if p.exists()), None)
-        if existing is not None and not existing.is_dir():
-            raise StoreError(f"{self.path}: {existing} is a file, not a folder")
-        if existing is not None and not os.access(existing, os.W_OK | os.X_OK):
-            raise StoreError(f"{self.path}: folder {existing} is not writable")
+        check_output_path(self.path, overwrite=overwrite)  # before any work is done
 
     # ------------------------------------------------------------------ open / close
     def open(self) -> WaveStoreWriter:

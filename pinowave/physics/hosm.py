@@ -281,7 +281,7 @@ class SimulationReport(NamedTuple):
     energy_removed: torch.Tensor
 
 
-def _fft_friendly_size(minimum: int) -> int:
+def fft_friendly_size(minimum: int) -> int:
     """Smallest even n >= minimum whose prime factors are 2, 3 and 5 (fast FFT lengths)."""
     n = minimum + minimum % 2
     while True:
@@ -332,7 +332,7 @@ class _ZakharovSpectralOperator:
         # A product of P fields with modes j < n_modes has modes up to P (n_modes - 1); on
         # n_pad >= (P + 1) n_modes points its aliases fold back above every kept mode.
         factors_in_products = order if truncation == "consistent" else 2 * order + 2
-        self.n_pad = _fft_friendly_size(max(2 * self.n_modes, (factors_in_products + 1) * self.n_modes))
+        self.n_pad = fft_friendly_size(max(2 * self.n_modes, (factors_in_products + 1) * self.n_modes))
         k_pad = wavenumbers(self.n_pad, length / self.n_pad, dtype=dtype, device=device)
         factors = vertical_derivative_factors(k_pad, depth, order)
         self.vertical_factors = _interleaved(factors)
@@ -810,7 +810,7 @@ def wave_energy(
     """
     if dealias:
         nx = eta.shape[dim]
-        n_pad = _fft_friendly_size((order + 4) * ((nx + 1) // 2))
+        n_pad = fft_friendly_size((order + 4) * ((nx + 1) // 2))
         eta = _zero_pad(eta.movedim(dim, -1), n_pad)
         phis = _zero_pad(phis.movedim(dim, -1), n_pad)
         dx, dim = dx * nx / n_pad, -1

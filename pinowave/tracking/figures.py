@@ -15,7 +15,7 @@ from matplotlib.figure import Figure
 
 from pinowave.physics.regions import central_slices
 
-__all__ = ["reconstruction_panel", "ssp_heatmap"]
+__all__ = ["forecast_panel", "forecast_skill_curves", "reconstruction_panel", "ssp_heatmap"]
 
 
 def ssp_heatmap(
@@ -160,6 +160,86 @@ def reconstruction_panel(
         sections.set_title(f"cross-sections ({legend})", fontsize=8)
     if title:
         figure.suptitle(title)
+    return _save(figure, path)
+
+
+def forecast_panel(
+    *,
+    x: np.ndarray,
+    t: np.ndarray,
+    eta: np.ndarray,
+    zone: np.ndarray,
+    path: str | Path,
+    eta_true: np.ndarray | None = None,
+    point_x: np.ndarray | None = None,
+    title: str = "",
+) -> Path:
+    """One sample's forecast over x and t with its predictable zone outlined.
+
+    Args:
+        x: Positions [m] ``(nx,)``.
+        t: Forecast times [s] ``(nt,)``.
+        eta: Predicted elevation [m] ``(nx, nt)``.
+        zone: Predictable zone, bool ``(nx, nt)`` (drawn as a black outline).
+        path: PNG file to write.
+        eta_true: The recorded future [m] ``(nx, nt)``, if known: adds the truth and the
+            error inside the zone.
+        point_x: Positions [m] of the predicted point series (dashed lines).
+        title: Figure title.
+
+    Returns:
+        ``path``.
+    """
+    panels = [("forecast $\\tilde\\eta$", eta)]
+    if eta_true is not None:
+        panels += [("recorded future $\\eta$", eta_true), ("error in the zone", np.where(zone, eta - eta_true, np.nan))]
+    figure = Figure(figsize=(4.2 * len(panels), 4.2), layout="constrained")
+    grid = figure.subplots(1, len(panels), squeeze=False)[0]
+    limit = float(np.nanmax(np.abs(eta))) or 1.0
+    extent = (t[0], t[-1], x[0], x[-1])
+    for axes, (label, field) in zip(grid, panels):
+        image = axes.imshow(field, origin="lower", aspect="auto", extent=extent, cmap="RdBu_r", vmin=-limit, vmax=limit)
+        if zone.any():
+            axes.contour(t, x, zone.astype(float), levels=[0.5], colors="k", linewidths=1.0)
+        for position in np.atleast_1d(point_x if point_x is not None else []):
+            axes.axhline(position, color="k", lw=0.6, ls="--")
+        axes.set_title(label)
+        axes.set_xlabel("t [s]")
+        axes.set_ylabel("x [m]")
+        figure.colorbar(image, ax=axes, label="m")
+    figure.suptitle((title + " | " if title else "") + "black outline: predictable zone")
+    return _save(figure, path)
+
+
+def forecast_skill_curves(skill: dict[str, np.ndarray], reconstruction_ssp: float, path: str | Path) -> Path:
+    """SSP inside the predictable zone against the horizon, for the forecast and baselines.
+
+    Args:
+        skill: Columns ``horizon_s`` and ``ssp_<method>`` (``pinowave forecast --score``).
+        reconstruction_ssp: The reconstruction SSP of the same samples (a horizontal line).
+        path: PNG file to write.
+
+    Returns:
+        ``path``.
+    """
+    labels = {
+        "ssp_forecast": "HOSM from the reconstruction",
+        "ssp_linear": "linear from the reconstruction",
+        "ssp_persistence": "persistence (frozen snapshot)",
+        "ssp_true_state": "HOSM from the true state",
+    }
+    figure = Figure(figsize=(6.5, 4.2), layout="constrained")
+    axes = figure.subplots()
+    for key, label in labels.items():
+        if key in skill:
+            axes.plot(skill["horizon_s"], skill[key], label=label)
+    if np.isfinite(reconstruction_ssp):
+        axes.axhline(reconstruction_ssp, color="k", ls=":", label=f"reconstruction ({reconstruction_ssp:.3f})")
+    axes.set_xlabel("horizon after the record [s]")
+    axes.set_ylabel("mean SSP(eta) in the predictable zone")
+    axes.set_ylim(0.0, 1.0)
+    axes.grid(alpha=0.3)
+    axes.legend(fontsize=8)
     return _save(figure, path)
 
 

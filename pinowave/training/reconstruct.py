@@ -31,7 +31,7 @@ import torch
 
 from pinowave.training.errors import ReconstructionError, one_line, user_errors
 
-__all__ = ["main", "reconstruct"]
+__all__ = ["load_reconstructor", "main", "reconstruct"]
 
 
 def reconstruct(
@@ -76,7 +76,7 @@ def reconstruct(
     if out.suffix in {".csv", ".part"}:
         raise ReconstructionError(f"{out}: choose an .h5 output path")
 
-    reconstructor, layout, source = _load(model, tracking_uri)
+    reconstructor, layout, source = load_reconstructor(model, tracking_uri)
     data = WaveDataModule(
         str(input_path),
         case=layout["case"],
@@ -119,7 +119,7 @@ def reconstruct(
     return {"samples": float(eta.shape[0]), "mean_time_s": float(times.mean()), "max_time_s": float(times.max())}
 
 
-def _load(model: str, tracking_uri: str | None) -> tuple[torch.nn.Module, dict, str]:
+def load_reconstructor(model: str, tracking_uri: str | None) -> tuple[torch.nn.Module, dict, str]:
     """The reconstructor, the data layout it expects, and a provenance string."""
     from pinowave.tracking.models import load_logged_model
     from pinowave.training.module import load_checkpoint

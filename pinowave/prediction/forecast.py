@@ -1,0 +1,213 @@
+"""Phase-resolved forecasts: the reconstructed sea state propagated by HOSM past the record.
+
+The PINO reconstructs eta(x, t) over the measurement window on a stretch of sea that is not
+periodic, while :func:`pinowave.physics.simulate` evolves a periodic domain. A state snapshot
+is therefore tapered towards both ends of the stretch (Tukey window) and set into a zero
+sea ``pad_factor`` times as long: waves that leave the stretch run into calm water instead of
+re-entering it, and no jump at the seam radiates short waves. Only the original stretch is
+returned.
+
+Which snapshot: the reconstruction is trained and trusted on the central time region
+(``pinowave.physics.central_slices``: 4 % of the window is left out at each end, where the
+Tukey taper of the physics loss and the missing future make it worse). The newest trusted
+time, the last index of that region, is the default state time: each second taken from the
+end of the window is a second of horizon lost, while the error at the very last time steps
+is larger (docs/forecast.md measures both).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from pinowave.physics import central_slices, simulate, tukey_window
+from pinowave.physics.hosm import fft_friendly_size
+from pinowave.prediction.errors import ForecastError
+from pinowave.prediction.zone import GroupVelocityBand, energetic_band, zone_bounds
+
+__all__ = ["Forecast", "ForecastError", "forecast_fields", "masked_ssp", "propagate", "state_index"]
+
+
+def state_index(nt: int) -> int:
+    """Index of the default state time on a record of ``nt`` steps: the last one of the
+    central (trusted) time region (module docstring)."""
+    return central_slices(1, nt)[1].stop - 1
+
+
+def propagate(
+    eta: Tensor,
+    phis: Tensor,
+    *,
+    dx: float,
+    depth: float,
+    t_out: Tensor | list[float],
+    order: int = 4,
+    pad_factor: float = 2.0,
+    taper_alpha: float = 0.1,
+    max_wavenumber: float | None = None,
+    ramp_time: float = 0.0,
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Evolve snapshots of a non-periodic stretch of sea by HOSM (module docstring).
+
+    Args:
+        eta: Elevation [m], ``(batch, nx)``.
+        phis: Surface potential [m^2/s], ``(batch, nx)``.
+        dx: Grid spacing [m].
+        depth: Water depth [m].
+        t_out: Times [s] after the snapshot, increasing, >= 0.
+        order: HOSM order M (1: linear propagation).
+        pad_factor: Length of the periodic domain in units of the stretch, >= 1.
+        taper_alpha: Tukey window parameter applied along x before padding, in [0, 1].
+        max_wavenumber: Modes above it [rad/m] are dropped (None: all).
+        ramp_time: Dommermuth ramp of the nonlinear terms [s] (0: none).
+
+    Returns:
+        ``(eta, phis, diverged)``: fields ``(batch, nx, len(t_out))`` on the stretch (NaN
+        after a sample diverged) and a bool ``(batch,)`` flag per sample.
+    """
+    if pad_factor < 1.0 or not math.isfinite(pad_factor):
+        raise ForecastError(f"pad_factor must be >= 1, got {pad_factor!r}")
+    if not 0.0 <= taper_alpha <= 1.0:
+        raise ForecastError(f"taper_alpha must lie in [0, 1], got {taper_alpha!r}")
+    nx = eta.shape[-1]
+    n_domain = fft_friendly_size(math.ceil(pad_factor * nx))
+    window = tukey_window(nx, taper_alpha, dtype=eta.dtype, device=eta.device)
+    padding = (0, n_domain - nx)
+    eta0 = torch.nn.functional.pad(eta * window, padding)
+    phis0 = torch.nn.functional.pad(phis * window, padding)
+    result = simulate(
+        eta0,
+        phis0,
+        dx=dx,
+        depth=depth,
+        order=order,
+        t_out=t_out,
+        max_wavenumber=max_wavenumber,
+        ramp_time=ramp_time,
+        report=True,
+    )
+    return result.eta[..., :nx, :], result.phis[..., :nx, :], result.diverged
+
+
+@dataclass
+class Forecast:
+    """Forecast of a batch of samples.
+
+    Attributes:
+        t: Forecast times [s], ``(nt_f,)``, after the last time of the record.
+        eta: Predicted elevation [m], ``(batch, nx, nt_f)``.
+        phis: Predicted surface potential [m^2/s], same shape.
+        zone: Predictable zone, bool ``(batch, nx, nt_f)``.
+        zone_x_low, zone_x_high: Its bounds [m] per sample and time, ``(batch, nt_f)``.
+        bands: Energetic band of each sample.
+        state_time: Time of the propagated snapshot [s].
+        diverged: bool ``(batch,)``: the HOSM run of the sample diverged (its fields are NaN).
+    """
+
+    t: np.ndarray
+    eta: np.ndarray
+    phis: np.ndarray
+    zone: np.ndarray
+    zone_x_low: np.ndarray
+    zone_x_high: np.ndarray
+    bands: list[GroupVelocityBand]
+    state_time: float
+    diverged: np.ndarray
+
+
+def forecast_fields(
+    eta: Tensor,
+    phis: Tensor,
+    *,
+    x: np.ndarray,
+    t: np.ndarray,
+    sensor_x: tuple[float, float],
+    depth: float,
+    horizon: float,
+    state: int | None = None,
+    order: int = 4,
+    energy_fraction: float = 0.9,
+    pad_factor: float = 2.0,
+    taper_alpha: float = 0.1,
+    max_wavenumber: float | None = None,
+) -> Forecast:
+    """Forecast from reconstructed (or any) fields over a record.
+
+    Args:
+        eta: Elevation over the record [m], ``(batch, nx, nt)``.
+        phis: Surface potential over the record [m^2/s], same shape.
+        x: Positions [m], ``(nx,)``, uniform.
+        t: Times of the record [s], ``(nt,)``, uniform.
+        sensor_x: ``(x_first, x_last)`` [m] of the sensors that observed the record.
+        depth: Water depth [m].
+        horizon: Forecast length after the last record time [s], > 0.
+        state: Time index of the propagated snapshot (default :func:`state_index`).
+        order: HOSM order (1: linear).
+        energy_fraction: Variance fraction of the energetic band of the zone.
+        pad_factor, taper_alpha, max_wavenumber: See :func:`propagate`.
+
+    Returns:
+        The :class:`Forecast` on the record's time step.
+    """
+    if not (isinstance(horizon, (int, float)) and math.isfinite(horizon) and horizon > 0):
+        raise ForecastError(f"horizon must be a positive number of seconds, got {horizon!r}")
+    nx, nt = eta.shape[-2:]
+    if x.shape != (nx,) or t.shape != (nt,):
+        raise ForecastError(f"grid of ({x.shape[0]}, {t.shape[0]}) points does not match fields of shape {tuple(eta.shape)}")
+    dt = float(t[1] - t[0])
+    dx = float(x[1] - x[0])
+    state = state_index(nt) if state is None else int(state)
+    if not 0 <= state < nt:
+        raise ForecastError(f"state index {state} is outside the record of {nt} time steps")
+    n_future = math.ceil(horizon / dt - 1e-9)
+    t_forecast = t[-1] + dt * np.arange(1, n_future + 1)
+    lead = torch.as_tensor(t_forecast - t[state], dtype=eta.dtype)
+    eta_f, phis_f, diverged = propagate(
+        eta[..., state],
+        phis[..., state],
+        dx=dx,
+        depth=depth,
+        t_out=lead,
+        order=order,
+        pad_factor=pad_factor,
+        taper_alpha=taper_alpha,
+        max_wavenumber=max_wavenumber,
+    )
+    rows, columns = central_slices(nx, nt)
+    central = eta[:, rows, columns].detach().cpu().numpy()
+    try:
+        bands = [energetic_band(sample, dt, depth, energy_fraction) for sample in central]
+    except ValueError as error:
+        raise ForecastError(f"predictable zone: {error}") from None
+    window = (float(t[0]), float(t[-1]))
+    bounds = [zone_bounds(t_forecast, sensor_x=sensor_x, window=window, band=band) for band in bands]
+    zone_x_low = np.stack([low for low, _ in bounds])
+    zone_x_high = np.stack([high for _, high in bounds])
+    zone = (x[None, :, None] >= zone_x_low[:, None, :]) & (x[None, :, None] <= zone_x_high[:, None, :])
+    return Forecast(
+        t=t_forecast,
+        eta=eta_f.cpu().numpy(),
+        phis=phis_f.cpu().numpy(),
+        zone=zone,
+        zone_x_low=zone_x_low,
+        zone_x_high=zone_x_high,
+        bands=bands,
+        state_time=float(t[state]),
+        diverged=diverged.cpu().numpy(),
+    )
+
+
+def masked_ssp(pred: np.ndarray, ref: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """SSP over x inside a mask, per time: ``(batch, nx, nt)`` -> ``(batch, nt)``; NaN where
+    the mask is empty at that time (paper Eq. 17 restricted to the masked points)."""
+    pred = np.where(mask, pred, 0.0)
+    ref = np.where(mask, ref, 0.0)
+    difference = np.sqrt(np.square(pred - ref).sum(-2))
+    scale = np.sqrt(np.square(pred).sum(-2)) + np.sqrt(np.square(ref).sum(-2))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        value = np.where(scale > 0, difference / np.where(scale > 0, scale, 1.0), 0.0)
+    return np.where(mask.any(-2), value, np.nan)

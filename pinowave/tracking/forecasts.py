@@ -1,0 +1,80 @@
+"""MLflow runs of forecast scores (``pinowave forecast --score true --experiment NAME``).
+
+A forecast run holds the settings as params, the SSP inside the predictable zone as metric
+curves whose step is the horizon in seconds (so MLflow's chart of ``forecast/ssp_forecast``
+is the skill curve, and the baselines overlay it), the reconstruction SSP of the same
+samples, and the table and figures as artifacts.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pinowave.tracking.settings import (
+    EXPERIMENT_KIND_TAG,
+    MODEL_TRAINING_KIND,
+    check_tracking_server,
+    resolve_tracking_uri,
+)
+
+__all__ = ["log_forecast_scores"]
+
+
+def log_forecast_scores(
+    tracking_uri: str | None,
+    experiment: str,
+    *,
+    params: Mapping[str, Any],
+    skill: Mapping[str, np.ndarray],
+    reconstruction_ssp: float,
+    artifacts: Iterable[str | Path],
+) -> str:
+    """Log one finished forecast evaluation as an MLflow run and return its id.
+
+    Args:
+        tracking_uri: MLflow tracking URI (None: ``$MLFLOW_TRACKING_URI``, then SQLite).
+        experiment: Experiment name (created if missing, tagged for the model-training view).
+        params: Settings of the evaluation.
+        skill: The skill table: ``horizon_s`` and ``ssp_<method>`` columns.
+        reconstruction_ssp: Mean reconstruction SSP(eta) of the same samples.
+        artifacts: Files to attach (table, figures).
+    """
+    from mlflow import MlflowClient
+    from mlflow.entities import Metric, Param
+
+    uri = resolve_tracking_uri(tracking_uri)
+    check_tracking_server(uri)
+    client = MlflowClient(uri)
+    found = client.get_experiment_by_name(experiment)
+    experiment_id = found.experiment_id if found else client.create_experiment(experiment)
+    if found is None or EXPERIMENT_KIND_TAG not in found.tags:
+        client.set_experiment_tag(experiment_id, EXPERIMENT_KIND_TAG, MODEL_TRAINING_KIND)
+    run = client.create_run(experiment_id, run_name="forecast-skill", tags={"pinowave.kind": "forecast"})
+    run_id = run.info.run_id
+    try:
+        client.log_batch(run_id, params=[Param(str(k), str(v)[:6000]) for k, v in params.items()])
+        horizon = np.asarray(skill["horizon_s"])
+        metrics = [Metric("forecast/reconstruction_ssp_eta", float(reconstruction_ssp), 0, 0)]
+        # one point per whole second: MLflow steps are integers, charts plot them on the x axis
+        seconds = np.rint(horizon).astype(int)
+        for column, values in skill.items():
+            if not column.startswith("ssp_"):
+                continue
+            for second in np.unique(seconds):
+                value = float(np.nanmean(np.asarray(values)[seconds == second])) if np.isfinite(values[seconds == second]).any() else None
+                if value is not None:
+                    metrics.append(Metric(f"forecast/{column}", value, 0, int(second)))
+        for start in range(0, len(metrics), 1000):
+            client.log_batch(run_id, metrics=metrics[start : start + 1000])
+        for path in artifacts:
+            if Path(path).exists():
+                client.log_artifact(run_id, str(path))
+    except BaseException:
+        client.set_terminated(run_id, status="FAILED")
+        raise
+    client.set_terminated(run_id, status="FINISHED")
+    return run_id
