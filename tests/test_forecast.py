@@ -49,6 +49,17 @@ def test_zone_after_the_window_moves_downstream_and_closes():
     assert low[2] < high[2] and low[3] > high[3] and 60.0 < closes < 200.0
 
 
+def test_the_trusted_part_of_the_snapshot_bounds_the_zone_too():
+    band = GroupVelocityBand(0.5, 1.2, 3.0, 8.0)
+    t = np.array([100.0, 130.0, 160.0])
+    window, sensors = (0.0, 100.0), (400.0, 1000.0)
+    alone = zone_bounds(t, sensor_x=sensors, window=window, band=band)
+    low, high = zone_bounds(t, sensor_x=sensors, window=window, band=band, state=(70.0, (450.0, 950.0)))
+    np.testing.assert_allclose(low, np.maximum(alone[0], 450.0 + 8.0 * (t - 70.0)))
+    np.testing.assert_allclose(high, np.minimum(alone[1], 950.0 + 3.0 * (t - 70.0)))
+    assert np.all(low >= alone[0]) and np.all(high <= alone[1]) and np.any(low > alone[0])
+
+
 def test_energetic_band_of_one_wave_is_its_frequency_and_group_velocity():
     dt, depth = 0.5, 500.0
     omega = 0.8

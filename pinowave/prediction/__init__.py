@@ -5,10 +5,11 @@ HOSM solver (``pinowave.physics``) and writes through ``pinowave.data``.
 """
 
 from pinowave.prediction.errors import ForecastError
-from pinowave.prediction.forecast import Forecast, forecast_fields, masked_ssp, propagate, state_index
+from pinowave.prediction.forecast import DEFAULT_STATE_FRACTION, Forecast, forecast_fields, masked_ssp, propagate, state_index
 from pinowave.prediction.zone import GroupVelocityBand, energetic_band, predictable_zone, zone_bounds
 
 __all__ = [
+    "DEFAULT_STATE_FRACTION",
     "Forecast",
     "ForecastError",
     "GroupVelocityBand",

@@ -6,10 +6,15 @@
     pinowave forecast --model best.ckpt --input data/paper.h5 --split test --out skill.h5 --horizon 100 --score true
 
 For each sample of ``--input`` the model reconstructs eta (and Phi^s by linear theory), the
-snapshot at the newest trusted time is propagated by HOSM of order ``--order`` (1: linear)
-over the horizon, and the predictable zone is computed from the group velocities of the
-energetic band of the reconstructed sea (``pinowave.prediction.zone``). The output is a
-forecast file (``pinowave.data.forecast_file``).
+snapshot at the state time (default 0.7 of the window, ``pinowave.prediction.forecast``) is
+propagated by HOSM of order ``--order`` (1: linear) over the horizon, and the predictable zone
+is computed from the group velocities of the energetic band of the reconstructed sea
+(``pinowave.prediction.zone``). The output is a forecast file (``pinowave.data.forecast_file``).
+
+The propagation keeps the modes up to twice the largest wavenumber of the network's Fourier
+layers (the bound waves of what it reconstructs; shorter waves it cannot know) and steps at
+the record's time step: on the paper test set this gives the SSP of an all-mode run at the
+default step to 4 digits, 7.5 times faster (docs/forecast.md).
 
 ``--score true`` needs an input with the recorded future (``eta_future``, schema 2): it also
 runs the baselines (linear propagation and persistence of the reconstructed snapshot, and
@@ -74,6 +79,8 @@ def forecast(
     split: Split = "all",
     score: bool = False,
     energy_fraction: float = 0.9,
+    max_wavenumber: Optional[float] = None,
+    time_step: Optional[float] = None,
     batch_size: int = 8,
     device: Optional[str] = None,
     tracking_uri: Optional[str] = None,
@@ -91,12 +98,15 @@ def forecast(
         horizon: Forecast length after the end of the record [s].
         order: HOSM order M of the propagation (1: linear theory).
         at: Positions [m] of the predicted time series, e.g. 1500,1700 (nearest grid point).
-        state_time: Time [s] of the propagated snapshot (default: the last time of the
-            central, trusted region of the record).
+        state_time: Time [s] of the propagated snapshot (default: 0.7 of the window).
         split: Samples to forecast: a split stored in the file, or all.
         score: Score against the recorded future truth and the baselines.
         energy_fraction: Variance fraction of the energetic band that defines the
             predictable zone, in (0, 1).
+        max_wavenumber: Largest wavenumber [rad/m] of the propagation (default: twice the
+            largest of the network's Fourier layers; 0 or less: all modes of the grid).
+        time_step: Largest HOSM time step [s] (default: the record's time step; 0 or less:
+            the solver's default, 1/20 of the shortest kept period).
         batch_size: Samples per reconstruction and HOSM batch.
         device: cpu, cuda, ... (default: cuda if available).
         tracking_uri: MLflow tracking URI (model URIs and scores).
@@ -115,7 +125,7 @@ def forecast(
     from pinowave.training.reconstruct import load_reconstructor
 
     out_path, input_path = Path(out), Path(input)
-    _check_settings(horizon, order, batch_size, energy_fraction, score, experiment)
+    _check_settings(horizon, order, batch_size, energy_fraction, score, experiment, max_wavenumber, time_step)
     check_output_path(out_path, overwrite=overwrite)
     if input_path.exists() and out_path.exists() and out_path.resolve() == input_path.resolve():
         raise ForecastError(f"{out_path}: the output would overwrite the input")
@@ -139,6 +149,7 @@ def forecast(
     if data.case == "radar":  # the radar image covers the whole grid
         sensor_x = (float(x[0]), float(x[-1]))
     truth = _future_truth(data, samples, t, horizon, input_path) if score else None
+    propagation = _propagation_settings(reconstructor, data, max_wavenumber, time_step)
     target = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     reconstructor = reconstructor.to(target).eval()
 
@@ -154,7 +165,7 @@ def forecast(
             reconstructed = time.perf_counter()
             result = forecast_fields(
                 eta, phis, x=x, t=t, sensor_x=sensor_x, depth=data.depth, horizon=horizon,
-                state=state, order=order, energy_fraction=energy_fraction,
+                state=state, order=order, energy_fraction=energy_fraction, **propagation,
             )
             timing["reconstruction"] += reconstructed - started
             timing["propagation"] += time.perf_counter() - reconstructed
@@ -180,6 +191,8 @@ def forecast(
         "state_time": float(t[state]),
         "depth": float(data.depth),
         "energy_fraction": energy_fraction,
+        "max_wavenumber": propagation["max_wavenumber"] or 0.0,
+        "time_step": propagation["time_step"] or 0.0,
     }
     from pinowave.data.forecast_file import write_forecast_file
 
@@ -197,7 +210,8 @@ def forecast(
             tracking_uri,
             experiment,
             params={"model": model, "input": str(input_path), "split": split, "horizon_s": horizon, "order": order,
-                    "state_time_s": float(t[state]), "energy_fraction": energy_fraction, "samples": len(samples)},
+                    "state_time_s": float(t[state]), "energy_fraction": energy_fraction, "samples": len(samples),
+                    "max_wavenumber": attributes["max_wavenumber"], "time_step_s": attributes["time_step"]},
             skill=summary.skill,
             reconstruction_ssp=summary.reconstruction_ssp,
             artifacts=[_skill_paths(out_path)[0], *_skill_paths(out_path)[1:]],
@@ -205,7 +219,10 @@ def forecast(
     return summary
 
 
-def _check_settings(horizon, order, batch_size, energy_fraction, score, experiment) -> None:
+def _check_settings(horizon, order, batch_size, energy_fraction, score, experiment, max_wavenumber, time_step) -> None:
+    for name, value in (("max_wavenumber", max_wavenumber), ("time_step", time_step)):
+        if value is not None and not math.isfinite(value):
+            raise ForecastError(f"--{name} must be a finite number, got {value!r}")
     if not (math.isfinite(horizon) and horizon > 0):
         raise ForecastError(f"--horizon must be a positive number of seconds, got {horizon!r}")
     if order < 1:
@@ -216,6 +233,20 @@ def _check_settings(horizon, order, batch_size, energy_fraction, score, experime
         raise ForecastError(f"--energy_fraction must lie in (0, 1), got {energy_fraction!r}")
     if experiment is not None and not score:
         raise ForecastError("--experiment logs the forecast scores: pass --score true with it")
+
+
+def _propagation_settings(reconstructor, data, max_wavenumber, time_step) -> dict[str, float | None]:
+    """The propagation's wavenumber cutoff and step (see ``forecast``): None means all modes
+    or the solver's default step."""
+    network = reconstructor.network
+    if max_wavenumber is None:
+        max_wavenumber = 2.0 * 2.0 * math.pi * network.modes / ((network.nx + network.padding) * data.dx)
+    if time_step is None:
+        time_step = data.dt
+    return {
+        "max_wavenumber": float(max_wavenumber) if max_wavenumber > 0 else None,
+        "time_step": float(time_step) if time_step > 0 else None,
+    }
 
 
 def _point_indices(at: Union[list[float], str, None], x: np.ndarray, where: Path) -> np.ndarray:

@@ -7,12 +7,15 @@ sea ``pad_factor`` times as long: waves that leave the stretch run into calm wat
 re-entering it, and no jump at the seam radiates short waves. Only the original stretch is
 returned.
 
-Which snapshot: the reconstruction is trained and trusted on the central time region
-(``pinowave.physics.central_slices``: 4 % of the window is left out at each end, where the
-Tukey taper of the physics loss and the missing future make it worse). The newest trusted
-time, the last index of that region, is the default state time: each second taken from the
-end of the window is a second of horizon lost, while the error at the very last time steps
-is larger (docs/forecast.md measures both).
+Which snapshot: the reconstruction is most accurate in the middle of the window and worst
+at its ends (on the paper test set with the CPU preset, SSP(eta) over the central x region is
+0.13 at t = 50 s, 0.21 at the end of the central time region and 0.39 at the last step: waves
+that arrive at the end have passed only the upstream sensors). An earlier snapshot is a better
+initial condition, but its trusted part (the central x region, where the loss and the metrics
+act) must travel further, which shrinks the predictable zone (``zone_bounds``' ``state``
+argument). :data:`DEFAULT_STATE_FRACTION` = 0.7 of the window is the measured compromise
+(docs/forecast.md: at 30 s horizon within 5 % of the best SSP, with a 10 % larger zone than
+the best state at 0.6).
 """
 
 from __future__ import annotations
@@ -29,13 +32,16 @@ from pinowave.physics.hosm import fft_friendly_size
 from pinowave.prediction.errors import ForecastError
 from pinowave.prediction.zone import GroupVelocityBand, energetic_band, zone_bounds
 
-__all__ = ["Forecast", "ForecastError", "forecast_fields", "masked_ssp", "propagate", "state_index"]
+__all__ = ["DEFAULT_STATE_FRACTION", "Forecast", "forecast_fields", "masked_ssp", "propagate", "state_index"]
+
+
+DEFAULT_STATE_FRACTION = 0.7
+"""Default state time as a fraction of the window (module docstring)."""
 
 
 def state_index(nt: int) -> int:
-    """Index of the default state time on a record of ``nt`` steps: the last one of the
-    central (trusted) time region (module docstring)."""
-    return central_slices(1, nt)[1].stop - 1
+    """Index of the default state time on a record of ``nt`` steps (module docstring)."""
+    return int(round(DEFAULT_STATE_FRACTION * (nt - 1)))
 
 
 def propagate(
@@ -50,6 +56,7 @@ def propagate(
     taper_alpha: float = 0.1,
     max_wavenumber: float | None = None,
     ramp_time: float = 0.0,
+    time_step: float | None = None,
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Evolve snapshots of a non-periodic stretch of sea by HOSM (module docstring).
 
@@ -64,6 +71,7 @@ def propagate(
         taper_alpha: Tukey window parameter applied along x before padding, in [0, 1].
         max_wavenumber: Modes above it [rad/m] are dropped (None: all).
         ramp_time: Dommermuth ramp of the nonlinear terms [s] (0: none).
+        time_step: Largest RK4 step [s] (None: ``simulate``'s default for the kept modes).
 
     Returns:
         ``(eta, phis, diverged)``: fields ``(batch, nx, len(t_out))`` on the stretch (NaN
@@ -88,6 +96,7 @@ def propagate(
         t_out=t_out,
         max_wavenumber=max_wavenumber,
         ramp_time=ramp_time,
+        dt=time_step,
         report=True,
     )
     return result.eta[..., :nx, :], result.phis[..., :nx, :], result.diverged
@@ -134,6 +143,7 @@ def forecast_fields(
     pad_factor: float = 2.0,
     taper_alpha: float = 0.1,
     max_wavenumber: float | None = None,
+    time_step: float | None = None,
 ) -> Forecast:
     """Forecast from reconstructed (or any) fields over a record.
 
@@ -148,7 +158,7 @@ def forecast_fields(
         state: Time index of the propagated snapshot (default :func:`state_index`).
         order: HOSM order (1: linear).
         energy_fraction: Variance fraction of the energetic band of the zone.
-        pad_factor, taper_alpha, max_wavenumber: See :func:`propagate`.
+        pad_factor, taper_alpha, max_wavenumber, time_step: See :func:`propagate`.
 
     Returns:
         The :class:`Forecast` on the record's time step.
@@ -176,6 +186,7 @@ def forecast_fields(
         pad_factor=pad_factor,
         taper_alpha=taper_alpha,
         max_wavenumber=max_wavenumber,
+        time_step=time_step,
     )
     rows, columns = central_slices(nx, nt)
     central = eta[:, rows, columns].detach().cpu().numpy()
@@ -184,7 +195,11 @@ def forecast_fields(
     except ValueError as error:
         raise ForecastError(f"predictable zone: {error}") from None
     window = (float(t[0]), float(t[-1]))
-    bounds = [zone_bounds(t_forecast, sensor_x=sensor_x, window=window, band=band) for band in bands]
+    state_region = (float(x[rows.start]), float(x[rows.stop - 1]))  # where the snapshot is trusted
+    bounds = [
+        zone_bounds(t_forecast, sensor_x=sensor_x, window=window, band=band, state=(float(t[state]), state_region))
+        for band in bands
+    ]
     zone_x_low = np.stack([low for low, _ in bounds])
     zone_x_high = np.stack([high for _, high in bounds])
     zone = (x[None, :, None] >= zone_x_low[:, None, :]) & (x[None, :, None] <= zone_x_high[:, None, :])

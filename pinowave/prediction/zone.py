@@ -19,6 +19,16 @@ Yue 2018 for arrays). After the window, t = t_b + tau, it is the interval
 which moves downstream and closes at tau = (x_last - x_first + c_slow T) / (c_fast - c_slow)
 with T = t_b - t_a: information about the fast groups leaves the downstream end first.
 
+A forecast propagates one snapshot of the reconstruction, taken at t_0, and that snapshot is
+trusted only on part of the stretch, [x_0, x_1] (the central region, where the PINO's loss
+acts). Its information travels with the same group velocities, so the forecast is also
+bounded by
+
+    x_0 + c_fast (t - t_0)  <=  x  <=  x_1 + c_slow (t - t_0),
+
+and the predictable zone of a forecast is the intersection of both (``state`` argument of
+:func:`zone_bounds`).
+
 The band is read off the measured sea, not a model spectrum: :func:`energetic_band` keeps
 the frequencies between the quantiles of the cumulative frequency spectrum that hold the
 chosen fraction of the variance.
@@ -95,7 +105,12 @@ def energetic_band(series: np.ndarray, dt: float, depth: float, energy_fraction:
 
 
 def zone_bounds(
-    t: np.ndarray, *, sensor_x: tuple[float, float], window: tuple[float, float], band: GroupVelocityBand
+    t: np.ndarray,
+    *,
+    sensor_x: tuple[float, float],
+    window: tuple[float, float],
+    band: GroupVelocityBand,
+    state: tuple[float, tuple[float, float]] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The predictable interval ``[x_low(t), x_high(t)]`` [m] at each time (module docstring).
 
@@ -105,6 +120,9 @@ def zone_bounds(
             (equal for one sensor).
         window: ``(t_a, t_b)`` [s], the measurement window.
         band: The energetic band (:func:`energetic_band`).
+        state: ``(t_0, (x_0, x_1))``: the time [s] of the propagated snapshot and the stretch
+            [m] where it is trusted; the bounds then also hold that information's travel
+            (module docstring), for ``t >= t_0``. None: the sensors' bounds alone.
 
     Returns:
         ``(x_low, x_high)`` shaped like ``t``; empty where ``x_low > x_high``. Inside the
@@ -123,6 +141,11 @@ def zone_bounds(
     # t >= t_a + (x - x_last) / c  for every c  <=>  x <= x_high(t)
     early = t - t_a
     x_high = np.where(early >= 0.0, x_last + c_slow * early, x_last + c_fast * early)
+    if state is not None:
+        t_0, (x_0, x_1) = float(state[0]), (float(value) for value in state[1])
+        lead = np.maximum(t - t_0, 0.0)
+        x_low = np.maximum(x_low, x_0 + c_fast * lead)
+        x_high = np.minimum(x_high, x_1 + c_slow * lead)
     return x_low, x_high
 
 
