@@ -253,3 +253,36 @@ def test_a_setting_that_contradicts_the_checkpoint_is_named(store, tmp_path, cap
     assert (
         f"pinowave: warning: model.width = {stored_width + 3} differs from the checkpoint's {stored_width}" in err
     )
+
+
+def test_resumed_fit_equals_the_uninterrupted_one(store, tmp_path, capsys):
+    """Issue 12: every random state is restored, so from the resume epoch on the losses are
+    those of the run that was never interrupted (to float rounding on CPU)."""
+
+    def history(result):
+        last = torch.load(Path(result.best_checkpoint).parent / "last.ckpt", weights_only=True)
+        rows = next(v for k, v in last["callbacks"].items() if k.startswith("FitHistory"))["rows"]
+        return [loss for row in rows for loss in (row["train/loss"], row["val/loss"])]
+
+    whole = history(fit_from_config(tiny_config(store, tmp_path / "whole", trainer={"max_epochs": 4})))
+    config = write_config(tmp_path / "c.yaml", tiny_config(store, tmp_path / "split", trainer={"max_epochs": 2}))
+    first = fit_from_config(config)
+    last = Path(first.best_checkpoint).parent / "last.ckpt"
+    code, _, err = run_cli(["fit", "--config", str(config), "--trainer.max_epochs", "4", "--ckpt_path", str(last)], capsys)
+    assert code == 0, err
+    resumed = torch.load(last, weights_only=True)  # loads with weights only: no pickled numpy state
+    rows = next(v for k, v in resumed["callbacks"].items() if k.startswith("FitHistory"))["rows"]
+    split = [loss for row in rows for loss in (row["train/loss"], row["val/loss"])]
+    # last.ckpt is written at the end of the last validation, before that epoch's history row
+    assert len(split) == len(whole) == 6
+    assert split == pytest.approx(whole, rel=1e-6)
+    # without the saved random states (a checkpoint of the old behaviour) the resume differs
+    first_again = fit_from_config(tiny_config(store, tmp_path / "old", trainer={"max_epochs": 2}))
+    old = torch.load(Path(first_again.best_checkpoint).parent / "last.ckpt", weights_only=True)
+    del old["callbacks"]["RandomStates"]
+    torch.save(old, tmp_path / "old.ckpt")
+    old_config = write_config(tmp_path / "old.yaml", tiny_config(store, tmp_path / "old", trainer={"max_epochs": 4}))
+    code, _, err = run_cli(["fit", "--config", str(old_config), "--ckpt_path", str(tmp_path / "old.ckpt")], capsys)
+    assert code == 0, err
+    rows = next(v for k, v in torch.load(Path(first_again.best_checkpoint).parent / "last.ckpt", weights_only=True)["callbacks"].items() if k.startswith("FitHistory"))["rows"]
+    assert [loss for row in rows for loss in (row["train/loss"], row["val/loss"])][4:] != pytest.approx(whole[4:], rel=1e-6)

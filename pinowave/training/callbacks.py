@@ -8,7 +8,7 @@ from typing import Any
 import torch
 from lightning.pytorch import Callback, LightningModule, Trainer
 
-__all__ = ["FitHistory"]
+__all__ = ["FitHistory", "RandomStates"]
 
 # Keys FitHistory adds to trainer.callback_metrics at the end of fit. callback_metrics is
 # what Lightning's ddp_spawn launcher sends back to the main process, so these reach the
@@ -79,3 +79,53 @@ class FitHistory(Callback):
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self.rows = [dict(r) for r in state_dict.get("rows", [])]
+
+
+class RandomStates(Callback):
+    """Save the global random states (torch, CUDA, numpy, Python) in every checkpoint and
+    restore them on resume, so a fit resumed from an epoch-end checkpoint draws the same
+    shuffles (the DataLoader's sampler seeds itself from torch's global generator when an
+    epoch starts) and equals the uninterrupted run from then on.
+
+    Checkpoints are written at the end of an epoch's validation, after every draw of that
+    epoch; nothing random happens between that point and the first draw of the next epoch,
+    in the uninterrupted run or after a restore (the sanity check draws nothing: the model
+    has no dropout and validation does not shuffle).
+    """
+
+    @property
+    def state_key(self) -> str:
+        return "RandomStates"
+
+    def state_dict(self) -> dict[str, Any]:
+        # plain tensors and Python numbers only, so checkpoints still load with weights_only
+        import random
+
+        import numpy as np
+
+        kind, keys, position, has_gauss, cached_gauss = np.random.get_state()
+        version, python_state, python_gauss = random.getstate()
+        return {
+            "torch": torch.get_rng_state(),
+            "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+            "numpy": {"kind": kind, "keys": torch.from_numpy(keys.astype(np.int64)), "position": int(position),
+                      "has_gauss": int(has_gauss), "cached_gauss": float(cached_gauss)},
+            "python": {"version": version, "state": list(python_state), "gauss": python_gauss},
+        }
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        import random
+
+        import numpy as np
+
+        if "torch" not in state_dict:
+            return  # a checkpoint written before this callback existed
+        torch.set_rng_state(state_dict["torch"])
+        if state_dict["cuda"] and torch.cuda.is_available() and len(state_dict["cuda"]) == torch.cuda.device_count():
+            torch.cuda.set_rng_state_all(state_dict["cuda"])
+        saved = state_dict["numpy"]
+        np.random.set_state(
+            (saved["kind"], saved["keys"].numpy().astype(np.uint32), saved["position"], saved["has_gauss"], saved["cached_gauss"])
+        )
+        python = state_dict["python"]
+        random.setstate((python["version"], tuple(python["state"]), python["gauss"]))

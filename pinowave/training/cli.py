@@ -45,7 +45,7 @@ from pinowave.tracking.models import log_model
 from pinowave.tracking.run import existing_run, start_run
 from pinowave.tracking.settings import MlflowSettings, resolve_tracking_uri
 from pinowave.tracking.summary import print_summary
-from pinowave.training.callbacks import BEST_EPOCH_KEY, BEST_PREFIX, EPOCHS_RUN_KEY, FitHistory
+from pinowave.training.callbacks import BEST_EPOCH_KEY, BEST_PREFIX, EPOCHS_RUN_KEY, FitHistory, RandomStates
 from pinowave.training.errors import TrainingConfigError, one_line, user_errors
 from pinowave.training.module import PINOModule, load_checkpoint, read_checkpoint
 
@@ -198,7 +198,7 @@ class PinowaveCLI(LightningCLI):
         config = self.config.get(str(self.subcommand), self.config)
         trainer_config = config.get("trainer", {})
         callbacks = list(self._get(self.config_init, "trainer", {}).get("callbacks") or [])
-        callbacks += [FitHistory(monitor=MONITOR), *self._extra_callbacks]
+        callbacks += [FitHistory(monitor=MONITOR), RandomStates(), *self._extra_callbacks]
         settings = self.mlflow_settings
         if trainer_config.get("logger") is None:
             kwargs["logger"] = self._start_tracking(settings, trainer_config) or False
