@@ -1,5 +1,5 @@
 # Paper case A on a CPU: the paper dataset (conf/data/paper.yaml: 1056 samples, 634 / 211 /
-# 211), a CPU-sized PINO, about 30 minutes of training on 2 cores.
+# 211), a CPU-sized PINO, 28 minutes of training on 2 cores (trainer.max_time).
 #
 #   pinowave generate --config conf/data/paper.yaml --out data/paper.h5    # once (CPU-heavy)
 #   pinowave fit --config conf/cpu_buoy.yaml
@@ -11,7 +11,8 @@
 # Paper (n_F 3, m 128, w 32, 300 epochs max, GPU): test mean SSP(eta) = 0.1035.
 seed_everything: 0
 trainer:
-  max_epochs: 20       # about 1.5 min per epoch on 2 cores (benchmarks/training_step.py)
+  max_epochs: 40
+  max_time: "00:00:28:00"   # the budget: training stops after 28 min (then test); best val checkpoint
   accelerator: cpu
   devices: 1
 model:
@@ -20,7 +21,7 @@ model:
   width: 12
   padding: 12          # 500 -> 512 and 250 -> 262 points in the Fourier layers
   lr: 0.003
-  lr_step_epochs: 7
+  lr_step_epochs: 4    # halved every 4 epochs: about 9 epochs of ~3 min fit in the 28 min
   lr_gamma: 0.5
 data:
   path: data/paper.h5
