@@ -257,6 +257,10 @@ def test_killed_study_resumes_and_completes_the_grid_without_repeats(project):
     assert all(t.state == TrialState.COMPLETE for t in final_trials(study.trials))
     client, runs = runs_of(project)
     assert len([r for r in runs if r.data.tags.get("pinowave.role") == "study"]) == 1
+    # the run of the killed worker is closed as FAILED, not left RUNNING (issue 12)
+    (killed,) = [r for r in runs if r.data.tags.get("optuna.trial_number") == "1"]
+    assert killed.info.status == "FAILED"
+    assert all(r.info.status != "RUNNING" for r in runs)
 
 
 @pytest.mark.slow

@@ -105,6 +105,10 @@ def run_worker(
         reaped = reap_dead_trials(study, storage, identity, spec.resilience)
         if reaped:
             log.warning("trials %s had lost their worker; queued again", reaped)
+            if after_trial is not None:  # their MLflow runs, left RUNNING by the dead worker, become FAILED
+                study_id = storage.get_study_id_from_name(study.study_name)
+                for number in reaped:
+                    after_trial(study, storage.get_trial(storage.get_trial_id_from_study_id_trial_number(study_id, number)), None)
         trial = claim_next_trial(study, storage, spec)
         if trial is None:
             if study_progress(study, storage, spec).running == 0:
