@@ -8,7 +8,9 @@ linear propagation beside the HOSM one (the peer in the same process, so the rat
 on a noisy machine), and reports the real-time factor (horizon / update time).
 
 Weights do not change the cost, so the network is freshly initialised; the propagated state
-is a linear JONSWAP sea on the model's grid (the solver's cost does not depend on the values
+is a linear JONSWAP sea on the model's grid, propagated with the defaults of ``pinowave
+forecast`` (modes up to twice the network's largest wavenumber, the record's time step;
+``--all_modes`` for all modes at the solver's default step), (the solver's cost does not depend on the values
 either, as long as it does not diverge).
 
     python benchmarks/forecast_latency.py                     # quickstart-size model and grid
@@ -22,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import time
 
@@ -44,6 +47,8 @@ def main() -> None:
     parser.add_argument("--order", type=int, default=4)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: torch's choice)")
+    parser.add_argument("--all_modes", action="store_true", help="propagate all modes at the solver's default step")
     args = parser.parse_args()
     setting = dict(PRESETS[args.preset])
     for name in ("layers", "modes", "width"):
@@ -56,6 +61,8 @@ def main() -> None:
     from pinowave.sensors import buoy_indices
     from pinowave.training.reconstructor import WaveReconstructor
 
+    if args.threads:
+        torch.set_num_threads(args.threads)
     device = torch.device(args.device)
     nx, nt, dx, dt, depth = setting["nx"], setting["nt"], setting["dx"], setting["dt"], 500.0
     network = PINO(
@@ -72,6 +79,11 @@ def main() -> None:
     x = (torch.arange(nx, dtype=torch.float64) * dx).numpy()
     t = times.numpy()
     state = state_index(nt)
+    # the defaults of pinowave forecast: modes up to twice the network's, the record's step
+    propagation = {"max_wavenumber": None, "time_step": None} if args.all_modes else {
+        "max_wavenumber": min(2.0 * 2.0 * math.pi * setting["modes"] / ((nx + setting["padding"]) * dx), math.pi / dx),
+        "time_step": dt,
+    }
     lead = torch.as_tensor(t[-1] + dt * torch.arange(1, int(round(args.horizon / dt)) + 1).numpy() - t[state])
 
     def reconstruct() -> None:
@@ -80,7 +92,7 @@ def main() -> None:
             torch.cuda.synchronize(device)
 
     def hosm() -> None:
-        propagate(eta[..., state], phis[..., state], dx=dx, depth=depth, t_out=lead, order=args.order)
+        propagate(eta[..., state], phis[..., state], dx=dx, depth=depth, t_out=lead, order=args.order, **propagation)
 
     def linear() -> None:
         propagate(eta[..., state], phis[..., state], dx=dx, depth=depth, t_out=lead, order=1)
@@ -89,7 +101,7 @@ def main() -> None:
         fields_eta, fields_phis = reconstructor.fields(measurements)
         forecast_fields(
             fields_eta.double().cpu(), fields_phis.double().cpu(), x=x, t=t, sensor_x=(x[nx // 4], x[-nx // 4]),
-            depth=depth, horizon=args.horizon, order=args.order,
+            depth=depth, horizon=args.horizon, order=args.order, **propagation,
         )
 
     parts = {"network": reconstruct, "hosm": hosm, "linear": linear, "update": whole_update}
@@ -110,6 +122,7 @@ def main() -> None:
         "grid": [nx, nt],
         "horizon_s": args.horizon,
         "order": args.order,
+        "propagation": propagation,
         "threads": torch.get_num_threads(),
         "best_s": best,
         "median_s": median,
