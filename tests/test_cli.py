@@ -286,3 +286,11 @@ def test_resumed_fit_equals_the_uninterrupted_one(store, tmp_path, capsys):
     assert code == 0, err
     rows = next(v for k, v in torch.load(Path(first_again.best_checkpoint).parent / "last.ckpt", weights_only=True)["callbacks"].items() if k.startswith("FitHistory"))["rows"]
     assert [loss for row in rows for loss in (row["train/loss"], row["val/loss"])][4:] != pytest.approx(whole[4:], rel=1e-6)
+
+
+def test_fit_without_checkpointing_trains_and_tests_its_last_weights(store, tmp_path, capsys):
+    config = write_config(tmp_path / "c.yaml", tiny_config(store, tmp_path, trainer={"max_epochs": 1}, test_after_fit=True))
+    code, out, err = run_cli(["fit", "--config", str(config), "--trainer.enable_checkpointing", "false"], capsys)
+    assert code == 0, err
+    assert "Traceback" not in err and "test SSP(eta), mean" in out
+    assert not list(tmp_path.rglob("*.ckpt"))

@@ -211,6 +211,12 @@ class PinowaveCLI(LightningCLI):
         if self.mlflow_logger is not None and checkpoint is not None:
             self.mlflow_logger.experiment.set_tag(self.mlflow_logger.run_id, "pinowave.checkpoint_dir", checkpoint.dirpath)
         kwargs["callbacks"] = callbacks
+        if trainer_config.get("enable_checkpointing") is False:
+            # Lightning refuses a ModelCheckpoint next to enable_checkpointing=False; the
+            # `checkpoint:` section is ours, so leave it out (fit then tests its last weights).
+            keys = self._parser(self.subcommand).callback_keys
+            extra = [c for c in (self._get(self.config_init, key) for key in keys) if not isinstance(c, ModelCheckpoint)]
+            return self._instantiate_trainer({**self._get(self.config_init, "trainer", default={}), **kwargs}, extra)
         return super().instantiate_trainer(**kwargs)
 
     @property
