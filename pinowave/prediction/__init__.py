@@ -6,7 +6,7 @@ HOSM solver (``pinowave.physics``) and writes through ``pinowave.data``.
 
 from pinowave.prediction.errors import ForecastError
 from pinowave.prediction.forecast import DEFAULT_STATE_FRACTION, Forecast, forecast_fields, masked_ssp, propagate, state_index
-from pinowave.prediction.zone import GroupVelocityBand, energetic_band, predictable_zone, zone_bounds
+from pinowave.prediction.zone import GroupVelocityBand, energetic_band, zone_bounds
 
 __all__ = [
     "DEFAULT_STATE_FRACTION",
@@ -16,7 +16,6 @@ __all__ = [
     "energetic_band",
     "forecast_fields",
     "masked_ssp",
-    "predictable_zone",
     "propagate",
     "state_index",
     "zone_bounds",

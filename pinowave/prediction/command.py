@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+import warnings
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -120,25 +121,15 @@ def forecast(
     Raises:
         ForecastError, StoreError, CheckpointError, ModelLoadError: one line, nothing written.
     """
-    from pinowave.data.datamodule import WaveDataModule
     from pinowave.data.store import check_output_path
-    from pinowave.training.reconstruct import load_reconstructor
+    from pinowave.training.reconstruct import load_model_and_data
 
     out_path, input_path = Path(out), Path(input)
     _check_settings(horizon, order, batch_size, energy_fraction, score, experiment, max_wavenumber, time_step)
     check_output_path(out_path, overwrite=overwrite)
     if input_path.exists() and out_path.exists() and out_path.resolve() == input_path.resolve():
         raise ForecastError(f"{out_path}: the output would overwrite the input")
-    reconstructor, layout, source = load_reconstructor(model, tracking_uri)
-    data = WaveDataModule(
-        str(input_path),
-        case=layout["case"],
-        x_stride=int(layout.get("x_stride", 1)),
-        t_stride=int(layout.get("t_stride", 1)),
-        batch_size=batch_size,
-        predict_split=split,
-    )
-    data.check_layout(layout, what=f"the model {model}")
+    reconstructor, data, source = load_model_and_data(model, input_path, tracking_uri, batch_size=batch_size, split=split)
     samples = data.dataset("predict").indices
     if len(samples) == 0:
         raise ForecastError(f"{input_path}: split {split!r} holds no samples")
@@ -355,24 +346,11 @@ def _skill_table(scores: list[dict], horizon: np.ndarray) -> dict[str, np.ndarra
     table: dict[str, np.ndarray] = {"horizon_s": np.round(horizon, 6)}
     for method in SKILL_METHODS:
         values = np.concatenate([s[method] for s in scores])
-        with np.errstate(invalid="ignore"), _quiet_nanmean():
+        with warnings.catch_warnings():  # "mean of empty slice" where no sample has a zone
+            warnings.simplefilter("ignore", RuntimeWarning)
             table[f"ssp_{method}"] = np.nanmean(values, axis=0)
     table["samples_in_zone"] = np.isfinite(np.concatenate([s["forecast"] for s in scores])).sum(0)
     return table
-
-
-class _quiet_nanmean:
-    """Silence numpy's "Mean of empty slice" for horizons where no sample has a zone."""
-
-    def __enter__(self):
-        import warnings
-
-        self._catch = warnings.catch_warnings()
-        self._catch.__enter__()
-        warnings.simplefilter("ignore", RuntimeWarning)
-
-    def __exit__(self, *exc_info):
-        self._catch.__exit__(*exc_info)
 
 
 def _skill_paths(out: Path) -> tuple[Path, Path, Path]:

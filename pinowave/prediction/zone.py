@@ -44,7 +44,7 @@ import torch
 from pinowave.physics import group_velocity, wavenumber
 from pinowave.prediction.errors import ForecastError
 
-__all__ = ["GroupVelocityBand", "energetic_band", "predictable_zone", "zone_bounds"]
+__all__ = ["GroupVelocityBand", "energetic_band", "zone_bounds"]
 
 
 class GroupVelocityBand(tuple):
@@ -147,18 +147,3 @@ def zone_bounds(
         x_low = np.maximum(x_low, x_0 + c_fast * lead)
         x_high = np.minimum(x_high, x_1 + c_slow * lead)
     return x_low, x_high
-
-
-def predictable_zone(
-    x: np.ndarray,
-    t: np.ndarray,
-    *,
-    sensor_x: tuple[float, float],
-    window: tuple[float, float],
-    band: GroupVelocityBand,
-) -> np.ndarray:
-    """Mask of the predictable zone on a grid, bool ``(nx, nt)``: True where (x, t) is
-    determined by what the sensors saw in ``window`` (module docstring, :func:`zone_bounds`)."""
-    x_low, x_high = zone_bounds(np.asarray(t), sensor_x=sensor_x, window=window, band=band)
-    x = np.asarray(x, dtype=np.float64)[:, None]
-    return (x >= x_low[None, :]) & (x <= x_high[None, :])

@@ -31,7 +31,7 @@ import torch
 
 from pinowave.training.errors import ReconstructionError, one_line, user_errors
 
-__all__ = ["load_reconstructor", "main", "reconstruct"]
+__all__ = ["load_model_and_data", "load_reconstructor", "main", "reconstruct"]
 
 
 def reconstruct(
@@ -63,8 +63,6 @@ def reconstruct(
         ReconstructionError, StoreError, DataConfigError, CheckpointError, ModelLoadError:
             bad arguments or inputs, with a one-line message; nothing is written then.
     """
-    from pinowave.data.datamodule import WaveDataModule
-
     out = Path(out)
     input_path = Path(input_path)
     if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
@@ -76,16 +74,7 @@ def reconstruct(
     if out.suffix in {".csv", ".part"}:
         raise ReconstructionError(f"{out}: choose an .h5 output path")
 
-    reconstructor, layout, source = load_reconstructor(model, tracking_uri)
-    data = WaveDataModule(
-        str(input_path),
-        case=layout["case"],
-        x_stride=int(layout.get("x_stride", 1)),
-        t_stride=int(layout.get("t_stride", 1)),
-        batch_size=batch_size,
-        predict_split="all",
-    )
-    data.check_layout(layout, what=f"the model {model}")
+    reconstructor, data, source = load_model_and_data(model, input_path, tracking_uri, batch_size=batch_size, split="all")
     target = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     reconstructor = reconstructor.to(target).eval()
 
@@ -117,6 +106,27 @@ def reconstruct(
 
     _write_output(out, data, np.concatenate(inputs), np.concatenate(calibration), eta, phis, times, source)
     return {"samples": float(eta.shape[0]), "mean_time_s": float(times.mean()), "max_time_s": float(times.max())}
+
+
+def load_model_and_data(
+    model: str, input_path: str | Path, tracking_uri: str | None, *, batch_size: int, split: str
+) -> tuple[torch.nn.Module, object, str]:
+    """The reconstructor, a ``WaveDataModule`` over ``input_path`` on the model's grid (the
+    strides it was trained with, its case; checked against its layout) serving ``split`` for
+    prediction, and a provenance string."""
+    from pinowave.data.datamodule import WaveDataModule
+
+    reconstructor, layout, source = load_reconstructor(model, tracking_uri)
+    data = WaveDataModule(
+        str(input_path),
+        case=layout["case"],
+        x_stride=int(layout.get("x_stride", 1)),
+        t_stride=int(layout.get("t_stride", 1)),
+        batch_size=batch_size,
+        predict_split=split,
+    )
+    data.check_layout(layout, what=f"the model {model}")
+    return reconstructor, data, source
 
 
 def load_reconstructor(model: str, tracking_uri: str | None) -> tuple[torch.nn.Module, dict, str]:
