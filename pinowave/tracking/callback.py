@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -11,7 +12,7 @@ import numpy as np
 import torch
 from lightning.pytorch import Callback, LightningModule, Trainer
 from lightning.pytorch.loggers import MLFlowLogger
-from lightning.pytorch.utilities.rank_zero import rank_zero_info, rank_zero_only
+from lightning.pytorch.utilities.rank_zero import rank_zero_info, rank_zero_only, rank_zero_warn
 from torch.utils.data import default_collate
 
 from pinowave.sensors.radar import shadow_mask
@@ -51,17 +52,22 @@ class DatasetInput(Callback):
             return
         if (logger.run_id, context) in self.logged:
             return
-        try:
-            sizes = {split: int(len(datamodule.store.indices(split))) for split in ("train", "val", "test")}
-            log_dataset_input(
-                logger._tracking_uri, logger.run_id, path, context=context, split_sizes=sizes, case=datamodule.case
-            )
-            self.logged.add((logger.run_id, context))
-        except Exception as error:  # noqa: BLE001 - tracking must not stop training
-            if hasattr(logger, "mark_tracking_lost"):
-                logger.mark_tracking_lost(error, "logging the dataset input")
-            else:
-                raise
+        sizes = {split: int(len(datamodule.store.indices(split))) for split in ("train", "val", "test")}
+        for attempt in range(2):
+            try:
+                log_dataset_input(
+                    logger._tracking_uri, logger.run_id, path, context=context, split_sizes=sizes, case=datamodule.case
+                )
+                self.logged.add((logger.run_id, context))
+                return
+            except Exception as error:  # noqa: BLE001 - tracking must not stop training
+                # Runs that start together on one file race to create its dataset row (a unique
+                # key on the server); the loser's second try finds the row. Either way only the
+                # input is lost: the run's metrics go on (a real outage stops them by itself).
+                if attempt == 1:
+                    rank_zero_warn(f"pinowave: the dataset input of run {logger.run_id} was not recorded ({(str(error).strip().splitlines() or [type(error).__name__])[0][:200]})")
+                else:
+                    time.sleep(1.0)
 
 
 class TestArtifacts(Callback):
