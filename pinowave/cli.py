@@ -20,6 +20,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "predict": ("pinowave.training.cli", "main", "predict with a trained PINO (LightningCLI)"),
     "reconstruct": ("pinowave.training.reconstruct", "main", "reconstruct wave fields from a measurement file"),
     "forecast": ("pinowave.prediction.command", "main", "reconstruct, then forecast the sea after the record (HOSM)"),
+    "import": ("pinowave.prediction.importing", "main", "turn a buoy record (CSV, netCDF) into a wave store"),
     "sweep": ("pinowave.tuning.cli", "sweep_main", "run or join an Optuna hyperparameter study"),
     "sweep-report": ("pinowave.tuning.cli", "report_main", "tabulate a study like paper Table A1"),
 }

@@ -13,6 +13,9 @@ key                           shape, dtype                meaning
 ``eta_cal``                   (b, n_cal, nt) float32      sensor series of the sensor loss [m]:
                                                           all buoys (buoy), the calibration
                                                           buoy (radar, n_cal = 1)
+``eta_cal_valid``             (b, n_cal, nt) bool         False where ``eta_cal`` fills a gap of
+                                                          an imported record (only for files
+                                                          with ``buoy_valid``)
 ``sensor_index``              (b, n_cal) int64            x indices of those sensors
 ``dx``, ``dt``, ``depth``     (b,) float32                grid spacing [m], time step [s],
                                                           water depth [m]
@@ -101,6 +104,9 @@ class WaveSamples(Dataset):
             "depth": torch.tensor(grid.depth, dtype=torch.float32),
         }
         self._fields = CASE_FIELDS[case] + (("eta", "phis") if ground_truth else ())
+        self._measured = case == "buoy" and store.buoy_measured
+        if self._measured:
+            self._fields += ("buoy_valid",)
 
     def __len__(self) -> int:
         return int(self.indices.size)
@@ -138,6 +144,8 @@ class WaveSamples(Dataset):
             "steepness": torch.tensor(float(metadata.steepness[index]), dtype=torch.float64),
             "hs": torch.tensor(float(metadata.hs[index]), dtype=torch.float64),
         }
+        if self._measured:
+            sample["eta_cal_valid"] = torch.from_numpy(np.ascontiguousarray(arrays["buoy_valid"][:, ts] != 0))
         if self.ground_truth:
             for name in ("eta", "phis"):
                 sample[name] = torch.from_numpy(np.ascontiguousarray(arrays[name][xs, ts], dtype=np.float32))

@@ -48,9 +48,9 @@ SCHEMA_VERSION: int = 2
 
 READABLE_SCHEMA_VERSIONS: tuple[int, ...] = (1, 2)
 """Versions this module reads. Version 2 added the optional future record (``t_future``,
-``eta_future``, ``phis_future``) and the per-sample stabilisation record
-(``stabilization_level``, ``energy_removed``); a version-1 file is a version-2 file without
-them."""
+``eta_future``, ``phis_future``), the per-sample stabilisation record
+(``stabilization_level``, ``energy_removed``) and the record of imported measurements
+(``buoy_valid``, ``window_start``); a version-1 file is a version-2 file without them."""
 
 GRAVITY_ATTRIBUTE: float = 9.81
 
@@ -68,11 +68,16 @@ FIELD_NAMES: tuple[str, ...] = (
     "stabilization_level",
     "energy_removed",
     "energy_drift",
+    "buoy_valid",
+    "window_start",
 )
 """Per-sample arrays a store may hold."""
 
 FUTURE_FIELDS: tuple[str, ...] = ("eta_future", "phis_future")
 STABILIZATION_FIELDS: tuple[str, ...] = ("stabilization_level", "energy_removed", "energy_drift")
+MEASURED_FIELDS: tuple[str, ...] = ("buoy_valid", "window_start")
+"""Fields of imported measurements (``pinowave import``): which buoy samples were measured
+(1) and which are gap fillers (0), and where each window starts in the record."""
 
 CASE_FIELDS: dict[str, tuple[str, ...]] = {
     "buoy": ("buoy_eta",),
@@ -113,14 +118,23 @@ _FIELD_INFO: dict[str, tuple[tuple[str, ...], str, str]] = {
         "1",
         "largest relative change of the wave energy over the saved record and future",
     ),
+    "buoy_valid": (("sample", "buoy", "t"), "1", "1 where buoy_eta was measured, 0 where it fills a gap"),
+    "window_start": (("sample",), "s", "start of the window after the first sample of the imported record"),
 }
 _FIELD_DTYPES: dict[str, type] = {
     "stabilization_level": np.int8,
     "energy_removed": np.float64,
     "energy_drift": np.float64,
+    "buoy_valid": np.int8,
+    "window_start": np.float64,
 }
 """Fields that are not float32."""
-_FIELD_FILL: dict[str, Any] = {"stabilization_level": -1, "energy_removed": np.nan, "energy_drift": np.nan}
+_FIELD_FILL: dict[str, Any] = {
+    "stabilization_level": -1,
+    "energy_removed": np.nan,
+    "energy_drift": np.nan,
+    "window_start": np.nan,
+}
 _DIMENSION_SIZE_NAMES = {
     "sample": "n_samples",
     "buoy": "n_buoys",
@@ -253,6 +267,10 @@ class StoreLayout:
             step), or None for a file without ``eta_future`` and ``phis_future``.
         stabilization: Whether the file records ``stabilization_level`` and
             ``energy_removed`` per sample.
+        measured: Whether the file holds imported measurements with ``buoy_valid`` and
+            ``window_start`` (needs buoy data).
+        record_start: ISO 8601 time (UTC) of the first sample of the imported record, if
+            known (root attribute ``record_start``).
     """
 
     grid: Grid
@@ -265,6 +283,8 @@ class StoreLayout:
     generator_config: str | None = None
     t_future: np.ndarray | None = None
     stabilization: bool = False
+    measured: bool = False
+    record_start: str | None = None
 
     @property
     def n_samples(self) -> int:
@@ -284,6 +304,8 @@ class StoreLayout:
             present.update(FUTURE_FIELDS)
         if self.stabilization:
             present.update(STABILIZATION_FIELDS)
+        if self.measured:
+            present.update(MEASURED_FIELDS)
         return tuple(name for name in FIELD_NAMES if name in present)
 
     def dimension_sizes(self) -> dict[str, int]:
@@ -370,6 +392,8 @@ def validate_layout(layout: StoreLayout, where: str) -> None:
         steps = np.diff(np.concatenate((grid.t[-1:], future)))
         if not np.all(steps > 0) or np.ptp(steps) > _UNIFORM_GRID_RTOL * abs(steps[0]) * 10:
             raise StoreError(f"{where}: coordinate 't_future' must continue 't' with the same uniform step")
+    if layout.measured and layout.buoy_index is None:
+        raise StoreError(f"{where}: imported measurements (buoy_valid) need buoy data (buoy_index)")
     if layout.calibration_index is not None and not 0 <= layout.calibration_index < grid.nx:
         raise StoreError(f"{where}: calibration buoy index {layout.calibration_index} is outside [0, {grid.nx})")
     if layout.generator_config is not None:
@@ -438,7 +462,9 @@ def _create_file(file: h5py.File, layout: StoreLayout) -> None:
                 name, shape=shape, dtype=_FIELD_DTYPES.get(name, np.float32), fillvalue=_FIELD_FILL.get(name)
             )
         else:
-            dataset = file.create_dataset(name, shape=shape, dtype=np.float32, chunks=(1, *shape[1:]))
+            dataset = file.create_dataset(
+                name, shape=shape, dtype=_FIELD_DTYPES.get(name, np.float32), chunks=(1, *shape[1:])
+            )
         _set_variable_attributes(dataset, units, long_name)
         attach(dataset, dims)
     if layout.radar is not None:
@@ -453,6 +479,8 @@ def _create_file(file: h5py.File, layout: StoreLayout) -> None:
     file.attrs["source"] = layout.source
     if layout.generator_config is not None:
         file.attrs["generator_config"] = layout.generator_config
+    if layout.record_start is not None:
+        file.attrs["record_start"] = layout.record_start
     if layout.radar is not None:
         file.attrs["radar_antenna_height"] = float(layout.radar.antenna_height)
         file.attrs["radar_c1"] = float(layout.radar.c1)
@@ -533,6 +561,10 @@ def _read_layout(file: h5py.File, where: str) -> StoreLayout:
     if present_stabilization and len(present_stabilization) != len(STABILIZATION_FIELDS):
         missing = next(name for name in STABILIZATION_FIELDS if name not in file)
         raise StoreError(f"{where}: field {missing!r} is missing (the stabilisation record needs both)")
+    present_measured = [name for name in MEASURED_FIELDS if name in file]
+    if present_measured and len(present_measured) != len(MEASURED_FIELDS):
+        missing = next(name for name in MEASURED_FIELDS if name not in file)
+        raise StoreError(f"{where}: field {missing!r} is missing (imported measurements need both)")
     layout = StoreLayout(
         grid=grid,
         metadata=metadata,
@@ -544,6 +576,8 @@ def _read_layout(file: h5py.File, where: str) -> StoreLayout:
         generator_config=_attribute(file, "generator_config", where) if "generator_config" in file.attrs else None,
         t_future=t_future,
         stabilization=bool(present_stabilization),
+        measured=bool(present_measured),
+        record_start=_attribute(file, "record_start", where) if "record_start" in file.attrs else None,
     )
     if "calibration_eta" in file and radar is None:
         raise StoreError(f"{where}: field 'radar_intensity' is missing (calibration_eta without radar data)")
@@ -704,6 +738,22 @@ class WaveStore:
         future), float64 ``(n_samples,)``, None if not recorded."""
         return self._whole_vector("energy_drift")
 
+    @property
+    def buoy_measured(self) -> bool:
+        """Whether the buoy series are imported measurements with a gap mask (``buoy_valid``)."""
+        return self.layout.measured
+
+    @property
+    def window_start(self) -> np.ndarray | None:
+        """Start of each window after the first sample of the imported record [s], float64
+        ``(n_samples,)``, None for a file that was not imported."""
+        return self._whole_vector("window_start")
+
+    @property
+    def record_start(self) -> str | None:
+        """ISO 8601 time (UTC) of the first sample of the imported record, if known."""
+        return self.layout.record_start
+
     def _whole_vector(self, name: str) -> np.ndarray | None:
         if name not in self.fields:
             return None
@@ -762,8 +812,9 @@ class WaveStore:
             Dict of float32 arrays: ``buoy_eta`` ``(n_buoys, nt)`` [m], ``radar_intensity``
             ``(nx, n_snapshots)`` [1], ``calibration_eta`` ``(nt,)`` [m], ``eta`` ``(nx, nt)``
             [m], ``phis`` ``(nx, nt)`` [m^2/s], ``eta_future`` and ``phis_future``
-            ``(nx, nt_future)``, and 0-d ``stabilization_level`` (int8),
-            ``energy_removed`` and ``energy_drift`` (float64).
+            ``(nx, nt_future)``, ``buoy_valid`` ``(n_buoys, nt)`` (int8), and 0-d
+            ``stabilization_level`` (int8), ``energy_removed``, ``energy_drift`` and
+            ``window_start`` (float64).
         """
         fields = self.fields if fields is None else self._check_fields(fields)
         n = len(self)
@@ -930,6 +981,8 @@ def _first_layout_difference(stored: StoreLayout, requested: StoreLayout) -> str
         ("radar", stored.radar is None, requested.radar is None),
         ("t_future", stored.t_future, requested.t_future),
         ("stabilization", stored.stabilization, requested.stabilization),
+        ("measured", stored.measured, requested.measured),
+        ("record_start", stored.record_start, requested.record_start),
     ]
     if stored.radar is not None and requested.radar is not None:
         for name in ("t", "antenna_height", "c1", "c2", "interval", "noise_std"):
@@ -1229,7 +1282,8 @@ class WaveStoreWriter:
             indices: Sample indices ``(b,)``, each still pending.
             **fields: Every field of the layout (:attr:`StoreLayout.fields`), each an array
                 ``(b, ...)`` with the per-sample shape of the schema; cast to float32
-                (``stabilization_level`` to int8, ``energy_removed``, ``energy_drift`` to float64).
+                (``stabilization_level``, ``buoy_valid`` to int8, ``energy_removed``,
+                ``energy_drift``, ``window_start`` to float64).
 
         Raises:
             StoreError: On a missing, unexpected or misshapen field, or a sample already done.

@@ -149,6 +149,7 @@ class PINOLoss(nn.Module):
         eta_cal: Tensor,
         sensor_indices: Tensor | Sequence[int],
         *,
+        valid: Tensor | None = None,
         return_fields: bool = False,
     ) -> dict[str, Tensor] | tuple[dict[str, Tensor], dict[str, Tensor]]:
         """Loss terms of a batch.
@@ -159,6 +160,10 @@ class PINOLoss(nn.Module):
                 "buoy", the calibration buoy (n_sensors = 1) in case "radar".
             sensor_indices: x grid indices of the sensors, shape ``(n_sensors,)`` shared by
                 the batch or ``(batch, n_sensors)``; each in ``[0, nx)``.
+            valid: bool ``(batch, n_sensors, nt)``, False where ``eta_cal`` is no
+                measurement (a gap of an imported record): those samples drop out of
+                ``N_norm``, the sensor term and the sensors' standard deviation, which then
+                average over the measured samples only. None: all are measured.
             return_fields: Also return the fields behind the terms.
 
         Returns:
@@ -178,7 +183,21 @@ class PINOLoss(nn.Module):
         x_central, t_central = central_slices(nx, nt)
 
         cal_central = eta_cal[..., t_central]
-        n_norm = cal_central.square().mean(dim=(-2, -1))
+        if valid is None:
+            weight = torch.ones_like(cal_central)
+        else:
+            if not isinstance(valid, Tensor) or valid.shape != eta_cal.shape:
+                got = tuple(valid.shape) if isinstance(valid, Tensor) else type(valid).__name__
+                raise LossInputError(f"PINOLoss: valid must be a tensor shaped like eta_cal {tuple(eta_cal.shape)}, got {got}")
+            weight = valid[..., t_central].to(device=eta.device, dtype=eta.dtype)
+            cal_central = torch.where(weight > 0, cal_central, torch.zeros_like(cal_central))  # NaN-safe
+        measured = weight.sum(dim=(-2, -1))
+        if bool((measured < 2).any()):
+            empty = torch.nonzero(measured < 2).flatten().tolist()
+            raise LossInputError(
+                f"PINOLoss: eta_cal has fewer than 2 measured samples in the central time window for batch index(es) {empty}"
+            )
+        n_norm = (weight * cal_central.square()).sum(dim=(-2, -1)) / measured
         if bool((n_norm == 0).any()):
             zero_samples = torch.nonzero(n_norm == 0).flatten().tolist()
             raise LossInputError(
@@ -187,7 +206,7 @@ class PINOLoss(nn.Module):
             )
 
         at_sensors = torch.gather(eta, 1, indices.unsqueeze(-1).expand(-1, -1, nt))
-        sensor = (at_sensors[..., t_central] - cal_central).square().mean(dim=(-2, -1))
+        sensor = (weight * (at_sensors[..., t_central] - cal_central).square()).sum(dim=(-2, -1)) / measured
 
         phis = linear_potential(
             eta, dx=self.dx, depth=self.depth, window_alpha=self.potential_window_alpha, g=self.g
@@ -207,7 +226,9 @@ class PINOLoss(nn.Module):
         )
         dynamic = dynamic_field[..., x_central, t_central].square().mean(dim=(-2, -1))
 
-        std_cal = cal_central.reshape(batch, -1).std(dim=-1)
+        # Sample standard deviation (Bessel's correction, as torch.std) over the measured samples.
+        cal_mean = (weight * cal_central).sum(dim=(-2, -1), keepdim=True) / measured[:, None, None]
+        std_cal = ((weight * (cal_central - cal_mean).square()).sum(dim=(-2, -1)) / (measured - 1)).sqrt()
         std_pred = eta[..., x_central, t_central].reshape(batch, -1).std(dim=-1)
         regularization = (std_cal - std_pred).square()
 

@@ -190,7 +190,9 @@ class PINOModule(LightningModule):
 
     def _step(self, batch: dict[str, Tensor], stage: str) -> Tensor:
         eta = self(batch["input"])
-        terms, fields = self.loss_fn(eta, batch["eta_cal"], batch["sensor_index"], return_fields=True)
+        terms, fields = self.loss_fn(
+            eta, batch["eta_cal"], batch["sensor_index"], valid=batch.get("eta_cal_valid"), return_fields=True
+        )
         self._log_terms(terms, stage, batch_size=eta.shape[0])
         if "eta" in batch:
             self._update_ssp(stage, eta, fields["phis"], batch)
@@ -210,7 +212,7 @@ class PINOModule(LightningModule):
         if eta.is_cuda:
             torch.cuda.synchronize(eta.device)
         per_sample_time = (time.perf_counter() - started) / eta.shape[0]
-        terms = self.loss_fn(eta, batch["eta_cal"], batch["sensor_index"])
+        terms = self.loss_fn(eta, batch["eta_cal"], batch["sensor_index"], valid=batch.get("eta_cal_valid"))
         self._log_terms(terms, "test", batch_size=eta.shape[0])
         self.log("test/inference_time_s", per_sample_time, on_step=False, on_epoch=True, batch_size=eta.shape[0], sync_dist=True)
         nan = torch.full_like(batch["peak_wavelength"], float("nan"))
