@@ -21,6 +21,7 @@ SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "reconstruct": ("pinowave.training.reconstruct", "main", "reconstruct wave fields from a measurement file"),
     "forecast": ("pinowave.prediction.command", "main", "reconstruct, then forecast the sea after the record (HOSM)"),
     "import": ("pinowave.prediction.importing", "main", "turn a buoy record (CSV, netCDF) into a wave store"),
+    "stream": ("pinowave.prediction.stream", "main", "walk a long buoy record in sliding windows, forecasting after each"),
     "sweep": ("pinowave.tuning.cli", "sweep_main", "run or join an Optuna hyperparameter study"),
     "sweep-report": ("pinowave.tuning.cli", "report_main", "tabulate a study like paper Table A1"),
 }

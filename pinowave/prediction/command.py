@@ -140,7 +140,7 @@ def forecast(
     if data.case == "radar":  # the radar image covers the whole grid
         sensor_x = (float(x[0]), float(x[-1]))
     truth = _future_truth(data, samples, t, horizon, input_path) if score else None
-    propagation = _propagation_settings(reconstructor, data, max_wavenumber, time_step)
+    propagation = _propagation_settings(reconstructor, data.dx, data.dt, max_wavenumber, time_step)
     target = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     reconstructor = reconstructor.to(target).eval()
 
@@ -226,14 +226,14 @@ def _check_settings(horizon, order, batch_size, energy_fraction, score, experime
         raise ForecastError("--experiment logs the forecast scores: pass --score true with it")
 
 
-def _propagation_settings(reconstructor, data, max_wavenumber, time_step) -> dict[str, float | None]:
-    """The propagation's wavenumber cutoff and step (see ``forecast``): None means all modes
-    or the solver's default step."""
+def _propagation_settings(reconstructor, dx: float, dt: float, max_wavenumber, time_step) -> dict[str, float | None]:
+    """The propagation's wavenumber cutoff and step (see ``forecast``) on the model's grid of
+    spacing ``dx`` [m] and step ``dt`` [s]: None means all modes or the solver's default step."""
     network = reconstructor.network
     if max_wavenumber is None:
-        max_wavenumber = 2.0 * 2.0 * math.pi * network.modes / ((network.nx + network.padding) * data.dx)
+        max_wavenumber = 2.0 * 2.0 * math.pi * network.modes / ((network.nx + network.padding) * dx)
     if time_step is None:
-        time_step = data.dt
+        time_step = dt
     return {
         "max_wavenumber": float(max_wavenumber) if max_wavenumber > 0 else None,
         "time_step": float(time_step) if time_step > 0 else None,
