@@ -199,7 +199,7 @@ def test_shipped_study_files_parse(name):
     from pinowave.tuning.training import check_training_config
 
     spec = load_study_spec(REPO / "sweeps" / f"{name}.yaml")
-    assert spec.base_config == REPO / "conf" / f"{name}.yaml"
+    assert spec.base_config == (REPO / "conf" / f"{name}.yaml").resolve()  # conf/ links to pinowave/conf
     check_training_config(spec)  # every key and grid value is accepted by the training config
     if name != "quickstart":
         # the paper's study: layers {2,3,4} x modes {64,128,256} x width {16,32,48,64}

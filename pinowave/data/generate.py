@@ -54,6 +54,7 @@ from pinowave.data.store import (
     StoreLayout,
     WaveStoreWriter,
 )
+from pinowave.configs import CONFIG_FOLDERS, ConfigNotFound, resolve_config
 from pinowave.physics.constants import PhysicsInputError
 from pinowave.physics.dispersion import angular_frequency
 from pinowave.physics.hosm import SpectralFilter, simulate, wave_energy
@@ -61,7 +62,7 @@ from pinowave.physics.spectral import spectral_derivative
 from pinowave.physics.spectrum import linear_sea_state
 from pinowave.sensors import buoy_series, radar_snapshots, snapshot_stride
 
-CONFIG_DIR: Path = Path(__file__).resolve().parents[2] / "conf" / "data"
+CONFIG_DIR: Path = CONFIG_FOLDERS["generation"]
 """The shipped generation configs (``paper``, ``quickstart``, ...), found by name."""
 
 
@@ -605,10 +606,10 @@ def load_config(config: GenerationConfig | str | os.PathLike[str]) -> Generation
     if isinstance(config, GenerationConfig):
         config.validate("config")
         return config
-    path = Path(config)
-    shipped = CONFIG_DIR / f"{path.name}.yaml"
-    if not path.exists() and str(config) == path.name and not path.suffix and shipped.exists():
-        path = shipped
+    try:
+        path = resolve_config(config, "generation")
+    except ConfigNotFound as error:
+        raise ConfigError(str(error)) from None
     return GenerationConfig.from_yaml(path)
 
 

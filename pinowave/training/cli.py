@@ -39,6 +39,7 @@ from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 from lightning.pytorch.loggers import MLFlowLogger
 from lightning.pytorch.utilities.rank_zero import rank_zero_only
 
+from pinowave.configs import ConfigNotFound, resolve_config, resolve_relative
 from pinowave.data.datamodule import WaveDataModule
 from pinowave.tracking.callback import DatasetInput, TestArtifacts
 from pinowave.tracking.models import log_model
@@ -121,6 +122,8 @@ class PinowaveCLI(LightningCLI):
         self.tracking_uri: str | None = None
         self.fit_result: FitResult | None = None
         no_exit = {"exit_on_error": False}
+        if args is not None:
+            args = resolve_config_arguments(args)
         super().__init__(
             model_class=PINOModule,
             datamodule_class=WaveDataModule,
@@ -157,6 +160,22 @@ class PinowaveCLI(LightningCLI):
         parser.link_arguments("data.case", "model.case")
         for name in LINKED_MODEL_ARGUMENTS:
             parser.link_arguments(f"data.{name}", f"model.{name}", apply_on="instantiate")
+
+    def before_instantiate_classes(self) -> None:
+        # A generation config named inside a training config is found beside that config
+        # first (so a config folder can be moved or installed as a whole), then from the
+        # working directory, then among the packaged ones (pinowave.configs).
+        config = self.config.get(str(self.subcommand), self.config) if self.subcommand else self.config
+        data = config.get("data")
+        value = data.get("generate_config") if data is not None else None
+        if value:
+            files = [item for item in (config.get("config") or []) if item is not None]
+            source = _config_file_path(files[-1]) if files else None
+            try:
+                data["generate_config"] = resolve_relative(str(value), source, "generation", "data.generate_config")
+            except ConfigNotFound:
+                if not Path(str(data.get("path"))).exists():
+                    raise  # the dataset must be generated, from a config that is not there
 
     def parse_arguments(self, parser: LightningArgumentParser, args: Any) -> None:
         # Lightning warns whenever args and sys.argv are both given, which is always the case
@@ -407,6 +426,43 @@ class PinowaveCLI(LightningCLI):
             tracking_uri=self.tracking_uri if result.mlflow_run_id else None,
             run_id=result.mlflow_run_id,
         )
+
+
+def resolve_config_arguments(args: Sequence[str]) -> list[str]:
+    """``args`` with each ``--config NAME`` that is not a file replaced by the packaged
+    training config of that name (``pinowave.configs``); inline YAML is left as it is.
+
+    Raises:
+        ConfigNotFound: A value that is neither a file nor a packaged name.
+    """
+    resolved, args = [], list(args)
+    index = 0
+    while index < len(args):
+        item = args[index]
+        if item == "--config" and index + 1 < len(args):
+            resolved += [item, _resolved_config(args[index + 1])]
+            index += 2
+            continue
+        if item.startswith("--config="):
+            item = "--config=" + _resolved_config(item[len("--config="):])
+        resolved.append(item)
+        index += 1
+    return resolved
+
+
+def _resolved_config(value: str) -> str:
+    if any(mark in value for mark in ("{", "\n", ": ", "/", os.sep)) or Path(value).exists():
+        return value  # inline YAML, a path or a file (jsonargparse reports missing or unreadable ones)
+    return str(resolve_config(value, "training"))
+
+
+def _config_file_path(item: Any) -> str | None:
+    """The absolute path of a config file as jsonargparse records it (a ``Path``)."""
+    absolute = getattr(item, "absolute", None)
+    if absolute is not None:
+        return str(absolute)
+    text = str(item)
+    return text if Path(text).is_file() else None
 
 
 def _floats(metrics: Any) -> dict[str, float]:

@@ -26,6 +26,7 @@ def user_errors() -> tuple[type[BaseException], ...]:
     Each of them carries a one-line message naming the file, key or field at fault; anything
     else is a bug and keeps its traceback.
     """
+    from pinowave.configs import ConfigNotFound
     from pinowave.data.config import ConfigError as DataGenerationConfigError
     from pinowave.data.datamodule import DataConfigError
     from pinowave.data.store import StoreError
@@ -38,6 +39,7 @@ def user_errors() -> tuple[type[BaseException], ...]:
 
     return (
         TrainingConfigError,
+        ConfigNotFound,
         CheckpointError,
         ReconstructionError,
         StoreError,

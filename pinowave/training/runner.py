@@ -25,7 +25,9 @@ from typing import Any
 import yaml
 from lightning.pytorch import Callback
 
+from pinowave.configs import ConfigNotFound
 from pinowave.training.cli import FitResult, PinowaveCLI, config_error
+from pinowave.training.errors import TrainingConfigError
 
 __all__ = ["FitResult", "fit_from_config"]
 
@@ -79,6 +81,8 @@ def fit_from_config(
             cli = PinowaveCLI(args, run=False, extra_callbacks=extra_callbacks, run_name=mlflow_run_name, run_tags=tags)
         except ArgumentError as error:
             raise config_error(error) from None
+        except ConfigNotFound as error:
+            raise TrainingConfigError(str(error)) from None
         except SystemExit as exit_:
             # jsonargparse exits only for --help / --print_config, which make no sense here.
             raise config_error(ArgumentError(None, f"overrides {list(overrides)} asked the parser to exit ({exit_.code})")) from None

@@ -351,7 +351,7 @@ def report_main(argv: Sequence[str] | None = None) -> int:
 def _open_reported_study(name_or_file: str, storage: str | None) -> tuple[optuna.Study, str]:
     from pinowave.tracking.settings import resolve_tracking_uri
 
-    path = Path(name_or_file)
+    path = study_file(name_or_file)
     if path.suffix in {".yaml", ".yml"} or path.is_file():
         from pinowave.tuning.training import check_training_config
 
@@ -369,9 +369,23 @@ def _open_reported_study(name_or_file: str, storage: str | None) -> tuple[optuna
 
 def _parse(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> argparse.Namespace | int:
     try:
-        return parser.parse_args(list(sys.argv[1:] if argv is None else argv))
+        args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
     except SystemExit as exit_:  # --help, or a usage error argparse has printed
         return exit_.code if isinstance(exit_.code, int) else EXIT_USAGE
+    if getattr(args, "config", None) is not None:
+        args.config = study_file(args.config)
+    return args
+
+
+def study_file(value: str | Path) -> Path:
+    """A study file path, or the packaged study of that name (``pinowave.configs``); a value
+    that is neither is returned as it is, for ``load_study_spec`` to report."""
+    from pinowave.configs import ConfigNotFound, resolve_config
+
+    try:
+        return resolve_config(value, "sweep")
+    except ConfigNotFound:
+        return Path(value)
 
 
 def _error(prog: str, message: str) -> int:

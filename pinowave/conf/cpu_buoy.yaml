@@ -25,7 +25,7 @@ model:
   lr_gamma: 0.5
 data:
   path: data/paper.h5
-  generate_config: conf/data/paper.yaml
+  generate_config: paper            # a packaged generation config (pinowave/conf/data/paper.yaml), or a YAML path
   case: buoy
   t_stride: 2
   batch_size: 4

@@ -23,7 +23,7 @@ model:
   lr_gamma: 0.5
 data:
   path: data/paper.h5
-  generate_config: conf/data/paper.yaml
+  generate_config: paper            # a packaged generation config (pinowave/conf/data/paper.yaml), or a YAML path
   case: buoy
   batch_size: 8
   num_workers: 4

@@ -31,7 +31,7 @@ model:
   lr_step_epochs: 10   # halve the learning rate every 10 epochs (paper: 25 of up to 300)
 data:
   path: data/quickstart.h5
-  generate_config: conf/data/quickstart.yaml
+  generate_config: quickstart            # a packaged generation config (pinowave/conf/data/quickstart.yaml), or a YAML path
   case: buoy
   batch_size: 2
   num_workers: 0
