@@ -110,6 +110,11 @@ def test_grid_end_to_end_with_mlflow_runs_and_report(project, capsys):
     assert parent.data.metrics["objective"] == trained.value
     best_model = [a.path for a in client.list_artifacts(parent.info.run_id, "best_model")]
     assert "best_model/MLmodel" in best_model
+    # what MLflow's parallel-coordinates and scatter charts of the trials compare
+    assert child.data.params["n_weights"] == str(trained.user_attrs["n_weights"])
+    assert child.data.metrics["best/val/ssp_eta"] == pytest.approx(trained.user_attrs["ssp_val"])
+    # a finished study attaches its Table-A1 table and plot without a sweep-report
+    assert "report/tiny_ssp_vs_weights.png" in [a.path for a in client.list_artifacts(parent.info.run_id, "report")]
 
     capsys.readouterr()
     assert (

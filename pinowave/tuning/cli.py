@@ -23,6 +23,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -290,12 +291,17 @@ def _finish(session: Session) -> None:
     """Close the parent run when no trial is left running, and print the table."""
     progress = study_progress(session.study, session.storage, session.spec)
     log.info("study %s: %s", session.spec.study_name, progress.describe())
+    report = build_report(session.study)
     if session.runs is not None and session.parent_run_id and progress.running == 0:
         try:
+            if progress.complete:  # the Table-A1 table and plot, as sweep-report writes them
+                with tempfile.TemporaryDirectory(prefix="pinowave-report-") as folder:
+                    paths = write_report(report, Path(folder) / session.spec.study_name)
+                    session.runs.log_artifacts(session.parent_run_id, paths, folder="report")
             session.runs.close_parent(session.parent_run_id, session.study, progress.complete)
         except MlflowException as error:
             log.warning("MLflow: cannot close the parent run: %s", error.message)
-    print_report(build_report(session.study))
+    print_report(report)
 
 
 def report_main(argv: Sequence[str] | None = None) -> int:

@@ -33,6 +33,7 @@ from pinowave.tracking.logger import flatten_config
 from pinowave.tracking.models import MODEL_ARTIFACT_PATH
 from pinowave.tuning.errors import TuningError
 from pinowave.tuning.liveness import FAILURE_KIND_ATTR, FAILURE_REASON_ATTR
+from pinowave.tuning.report import N_WEIGHTS
 from pinowave.tuning.spec import StudySpec
 from pinowave.tuning.storage import redact
 
@@ -145,7 +146,13 @@ class StudyRuns:
             ]
         if child is None:
             child = self._create_child(parent_run_id, study.study_name, trial)
+        else:
+            self._log_comparison_params(child, trial)
         child_metrics, parent_metrics = [], []
+        best_val_ssp = trial.user_attrs.get("ssp_val")
+        if isinstance(best_val_ssp, (int, float)) and best_val_ssp == best_val_ssp:
+            # the chart columns: the validation SSP of the checkpoint the trial keeps
+            child_metrics.append(Metric("best/val/ssp_eta", float(best_val_ssp), _now_ms(), 0))
         if trial.value is not None:
             child_metrics.append(Metric("objective", float(trial.value), _now_ms(), 0))
             # On the parent, one point per trial: the objective against the trial number.
@@ -155,6 +162,19 @@ class StudyRuns:
             self.client.set_terminated(child, _RUN_STATUS[trial.state])
         self._log_batch(parent_run_id, metrics=parent_metrics)
         self._tag_best(parent_run_id, study)
+
+    def _log_comparison_params(self, child: str, trial: FrozenTrial) -> None:
+        """Give a trial's training run the short params MLflow's parallel-coordinates and
+        scatter charts compare (``layers``, ``modes``, ``width``, ``n_weights``); the run
+        itself has them only under their config keys (``model.layers``)."""
+        params = {str(k): str(v) for k, v in trial.params.items()}
+        n_weights = trial.user_attrs.get(N_WEIGHTS)
+        if n_weights is not None:
+            params["n_weights"] = str(int(n_weights))
+        existing = self.client.get_run(child).data.params
+        new = [Param(k, v) for k, v in params.items() if k not in existing]
+        if new:
+            self._log_batch(child, params=new)
 
     def _find_child(self, study_name: str, number: int) -> str | None:
         query = f"tags.`{STUDY_TAG}` = '{study_name}' and tags.`{TRIAL_TAG}` = '{number}'"
@@ -168,6 +188,8 @@ class StudyRuns:
             tags={"mlflow.parentRunId": parent_run_id, **trial_tags(study_name, trial.number)},
         )
         params = {**trial.system_attrs.get("fixed_params", {}), **trial.params}
+        if trial.user_attrs.get(N_WEIGHTS) is not None:
+            params["n_weights"] = int(trial.user_attrs[N_WEIGHTS])
         self._log_batch(run.info.run_id, params=[Param(k, str(v)) for k, v in params.items()])
         return run.info.run_id
 
