@@ -120,6 +120,27 @@ def test_loading_an_unknown_model_uri_is_one_line(trained_run):  # noqa: F811
     assert "\n" not in str(info.value)
 
 
+@pytest.mark.parametrize(
+    ("uri", "expected"),
+    [
+        ("models:/no-such-model/1", "models:/no-such-model/1: Registered Model with name=no-such-model not found"),
+        ("models:/tiny-pino/99", "models:/tiny-pino/99:"),
+        ("models:/tiny-pino@champion", "models:/tiny-pino@champion:"),
+    ],
+)
+def test_an_unknown_registered_model_version_or_alias_is_one_line(trained_run, tmp_path, capsys, uri, expected):  # noqa: F811
+    from pinowave.cli import main
+
+    out = tmp_path / "fields.h5"
+    code = main(["reconstruct", "--model", uri, "--input", str(trained_run.store), "--out", str(out),
+                 "--tracking_uri", trained_run.tracking_uri])
+    error = capsys.readouterr().err.strip()
+    assert code == 2 and len(error.splitlines()) == 1 and expected in error, error
+    if "@" in uri:
+        assert "alias" in error.lower()
+    assert not out.exists()
+
+
 def test_heatmap_is_skipped_without_sea_state_metadata(tmp_path):
     nan = np.full(4, np.nan)
     assert ssp_heatmap(nan, nan, np.ones(4), tmp_path / "h.png") is None
