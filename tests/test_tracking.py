@@ -103,6 +103,10 @@ def test_logged_model_loads_with_mlflow_and_matches_the_best_checkpoint(run, tra
     assert model.source_run_id == run_id and model.name == "model" and model.status.to_int() == 2  # READY
     assert model.params["layers"] == "1"
     assert [output.model_id for output in client.get_run(run_id).outputs.model_outputs] == [model.model_id]
+    # the test results of its weights are the model's metrics, tied to the dataset of the run
+    linked = {metric.key: metric for metric in model.metrics}
+    expected_ssp = trained_run.result.test_metrics["test/ssp_eta"]
+    assert linked["test/ssp_eta"].value == pytest.approx(expected_ssp) and linked["test/ssp_eta"].dataset_name == "tiny.h5"
     # weights and config only: the files load with weights_only=True, no pickle anywhere
     folder = Path(mlflow.artifacts.download_artifacts(f"runs:/{run_id}/model"))
     torch.load(folder / "data" / "pinowave" / "weights.pt", weights_only=True)

@@ -19,13 +19,14 @@ from __future__ import annotations
 
 import json
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
-__all__ = ["MODEL_ARTIFACT_PATH", "ModelLoadError", "load_logged_model", "log_model"]
+__all__ = ["MODEL_ARTIFACT_PATH", "ModelLoadError", "link_metrics_to_model", "load_logged_model", "log_model"]
 
 MODEL_ARTIFACT_PATH = "model"
 """Name of the LoggedModel of a run: ``runs:/<run_id>/model``."""
@@ -137,6 +138,47 @@ def log_model(
             registered_model_name, source=f"models:/{logged.model_id}", run_id=run_id, model_id=logged.model_id
         )
     return model_uri
+
+
+def link_metrics_to_model(tracking_uri: str, run_id: str, metrics: Mapping[str, float]) -> str | None:
+    """Attach metrics (the test results) to the LoggedModel of a run, and to the run's
+    dataset, so the model page and the models table show them.
+
+    Args:
+        tracking_uri: MLflow tracking URI.
+        run_id: The run whose model was logged (:func:`log_model`).
+        metrics: Name -> value.
+
+    Returns:
+        The model id, None if the run has no LoggedModel.
+    """
+    import time
+
+    from mlflow import MlflowClient
+    from mlflow.entities import Metric
+
+    client = MlflowClient(tracking_uri)
+    run = client.get_run(run_id)
+    models = client.search_logged_models(
+        experiment_ids=[run.info.experiment_id], filter_string=f"source_run_id = '{run_id}'"
+    )
+    if not models or not metrics:
+        return None
+    model = max(models, key=lambda found: found.creation_timestamp or 0)
+    inputs = run.inputs.dataset_inputs if run.inputs else []
+    dataset = inputs[0].dataset if inputs else None
+    now = int(time.time() * 1000)
+    client.log_batch(
+        run_id,
+        metrics=[
+            Metric(
+                key, float(value), now, 0, model_id=model.model_id,
+                dataset_name=dataset.name if dataset else None, dataset_digest=dataset.digest if dataset else None,
+            )
+            for key, value in metrics.items()
+        ],
+    )
+    return model.model_id
 
 
 def load_logged_model(model_uri: str, tracking_uri: str | None = None) -> tuple[torch.nn.Module, dict[str, Any]]:

@@ -42,7 +42,7 @@ from lightning.pytorch.utilities.rank_zero import rank_zero_only
 from pinowave.configs import ConfigNotFound, resolve_config, resolve_relative
 from pinowave.data.datamodule import WaveDataModule
 from pinowave.tracking.callback import DatasetInput, TestArtifacts
-from pinowave.tracking.models import log_model
+from pinowave.tracking.models import link_metrics_to_model, log_model
 from pinowave.tracking.run import existing_run, start_run
 from pinowave.tracking.settings import MlflowSettings, resolve_tracking_uri
 from pinowave.tracking.summary import print_summary
@@ -340,6 +340,11 @@ class PinowaveCLI(LightningCLI):
             best = "best" if result.best_checkpoint else None
             results = self.trainer.test(model, datamodule=datamodule, ckpt_path=best, weights_only=True)
             result.test_metrics = _floats(results[0] if results else {})
+            if result.model_uri and self._tracking() and self.trainer.is_global_zero:
+                try:  # the model page shows the test results of the weights it holds
+                    link_metrics_to_model(self.tracking_uri, self.mlflow_logger.run_id, result.test_metrics)
+                except Exception as error:  # noqa: BLE001 - the server went away; keep the result
+                    self.mlflow_logger.mark_tracking_lost(error, "linking the test metrics to the model")
         self.fit_result = result
         if self.trainer.is_global_zero and not self.trainer.fast_dev_run:
             self._print_summary("pinowave fit", result)
