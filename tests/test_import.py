@@ -315,3 +315,32 @@ def test_h5_file_is_closed_after_import(tmp_path, capsys):
     assert code == 0, stderr
     with h5py.File(out, "r") as file:  # readable by plain h5py: closed and complete
         assert file["buoy_valid"].dtype == np.int8 and file.attrs["pinowave_schema"] == 2
+
+
+def test_windows_of_mostly_gaps_are_left_out_and_a_store_needs_training_windows(tmp_path):
+    from pinowave.prediction.importing import import_record
+
+    time = np.arange(0, 160, 0.5)
+    eta = linear_elevation(BUOY_X, time)
+    eta[1, 40:58] = np.nan  # 9 s of buoy 1 inside the window 16-32 s: more than half its centre
+    record = write_csv(tmp_path / "buoys.csv", time, eta)
+    grid = dict(buoy_x=BUOY_X.tolist(), nx=NX, dx=DX, nt=NT, dt=DT, depth=DEPTH)
+    summary = import_record(str(record), str(tmp_path / "a.h5"), max_gap=10.0, val_fraction=0, test_fraction=0, **grid)
+    assert summary.sparse == 1 and sum(summary.windows.values()) == 9
+    np.testing.assert_allclose(WaveStore(tmp_path / "a.h5").window_start, [0, 32, 48, 64, 80, 96, 112, 128, 144])
+    with pytest.raises(RecordError, match="leave none for training"):
+        import_record(str(record), str(tmp_path / "b.h5"), val_fraction=0.4, test_fraction=0.59, **grid)  # 9 windows: 4 + 5
+    assert not (tmp_path / "b.h5").exists()
+
+
+def test_csv_columns_are_named_with_or_without_their_unit(tmp_path):
+    time = np.arange(0, 20, 0.5)
+    eta = linear_elevation(BUOY_X[:2], time)
+    path = write_csv(tmp_path / "units.csv", time, eta * 100, header=["time [s]", "west [cm]", "east [cm]"])
+    by_bare = read_record(path, variables=["east", "west"])
+    by_header = read_record(path, time="time [s]", variables=["east [cm]", "west [cm]"])
+    np.testing.assert_allclose(by_bare.eta, eta[::-1], atol=1e-7)
+    np.testing.assert_allclose(by_header.eta, by_bare.eta)
+    duplicated = write_csv(tmp_path / "twice.csv", time, eta, header=["time", "b [m]", "b"])
+    with pytest.raises(RecordError, match="two columns are named 'b'"):
+        read_record(duplicated)

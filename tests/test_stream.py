@@ -128,3 +128,24 @@ def test_bad_stream_settings_are_one_line_and_write_nothing(trained_run, record,
     code, _, stderr = _stream(_argv(trained_run.result.best_checkpoint, record, out, *extra), capsys)
     assert code == 2 and len(stderr.strip().splitlines()) == 1 and message in stderr, stderr
     assert not out.exists()
+
+
+def test_with_a_time_stride_now_is_the_last_sample_the_model_saw(tmp_path, record, capsys):
+    """A model trained on every 2nd time step: its window ends at the last sample it reads,
+    and the leads are counted from there (forecast and measurement at the same times)."""
+    from pinowave.training.runner import fit_from_config
+    from tests._training_fixtures import tiny_config, write_store
+
+    store = write_store(tmp_path / "tiny.h5")
+    result = fit_from_config(tiny_config(store, tmp_path, trainer={"max_epochs": 1}, data={"t_stride": 2}))
+    out = tmp_path / "stream.h5"
+    code, _, stderr = _stream(_argv(result.best_checkpoint, record, out, "--stop", 80), capsys)
+    assert code == 0, stderr
+    streamed = read_stream(out)
+    model_dt, span = 2 * DT, (NT // 2 - 1) * 2 + 1  # the model sees 16 samples 1 s apart
+    np.testing.assert_allclose(streamed["lead"][:3], [model_dt, 2 * model_dt, 3 * model_dt])
+    np.testing.assert_allclose(streamed["window_end"][0], (span - 1) * DT)
+    ends = streamed["window_end"][:, None] + streamed["lead"][None, :4]  # (update, lead)
+    for buoy, position in enumerate(BUOY_X):
+        truth = linear_elevation(np.array([position]), ends.ravel()).reshape(ends.shape)
+        np.testing.assert_allclose(streamed["buoy_measured"][:, buoy, :4], truth, atol=2e-4)

@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from pinowave.data.records import BuoyRecord, RecordError
+from pinowave.physics.regions import central_slices
 from pinowave.data.store import SPLIT_CODES, Grid, SampleMetadata, StoreLayout, WaveStoreWriter
 
 __all__ = ["ImportGrid", "ImportSummary", "buoy_grid_indices", "write_record_windows"]
@@ -68,6 +69,8 @@ class ImportSummary:
         path: The store.
         windows: Samples written, per split name.
         skipped: Windows left out at split boundaries (overlap).
+        sparse: Windows left out because a buoy measured less than half of their central
+            time region (mostly gap filler: nothing for the sensor loss to fit).
         gap_fraction: Fraction of the written buoy samples that fill gaps.
         segments: Gap-free segments of the record, and how many of them hold a window.
     """
@@ -75,6 +78,7 @@ class ImportSummary:
     path: Path
     windows: dict[str, int]
     skipped: int
+    sparse: int
     gap_fraction: float
     segments: tuple[int, int]
 
@@ -144,6 +148,19 @@ def buoy_grid_indices(
     return indices
 
 
+_MIN_MEASURED = 0.5
+_WRITE_BATCH = 256
+
+
+def _enough_measured(valid: np.ndarray, starts: np.ndarray, nt: int) -> np.ndarray:
+    """Whether every buoy measured at least ``_MIN_MEASURED`` of the central time region
+    (where the sensor loss looks, ``central_slices``) of each window ``(n,)``."""
+    _, central = central_slices(2, nt)
+    counts = np.concatenate([np.zeros((valid.shape[0], 1), dtype=np.int64), np.cumsum(valid, axis=1)], axis=1)
+    measured = counts[:, starts + central.stop] - counts[:, starts + central.start]  # (n_buoys, n)
+    return (measured >= _MIN_MEASURED * (central.stop - central.start)).all(axis=0)
+
+
 def _splits(starts: np.ndarray, nt: int, val_fraction: float, test_fraction: float, where: object) -> np.ndarray:
     """Split code per window (-1: left out), test the latest, validation before it; the
     windows that would overlap a later split's are left out of the earlier one."""
@@ -210,8 +227,14 @@ def write_record_windows(
     if not isinstance(stride, (int, np.integer)) or stride < 1:
         raise RecordError(f"{where}: stride must be a positive number of samples, got {stride!r}")
     starts = record.window_starts(grid.nt, stride)
+    sparse = ~_enough_measured(record.valid, starts, grid.nt)
+    starts = starts[~sparse]
     if starts.size == 0:
         longest = record.longest_segment()
+        if sparse.any():
+            raise RecordError(
+                f"{where}: every window has a buoy with less than {_MIN_MEASURED:.0%} of its central samples measured"
+            )
         raise RecordError(
             f"{where}: too few samples for one window: the longest stretch without a gap over "
             f"{record.max_gap:g} s has {longest} samples ({longest * record.dt:g} s at {record.dt:g} s), "
@@ -220,6 +243,12 @@ def write_record_windows(
     split = _splits(starts, grid.nt, val_fraction, test_fraction, where)
     keep = split >= 0
     starts, split = starts[keep], split[keep]
+    if not (split == SPLIT_CODES["train"]).any():
+        raise RecordError(
+            f"{where}: {keep.size} windows leave none for training with val_fraction {val_fraction:g} and "
+            f"test_fraction {test_fraction:g}{' (overlapping windows are left out at split boundaries)' if stride < grid.nt else ''}; "
+            "lower them, or raise --stride"
+        )
     n = starts.size
     metadata = SampleMetadata(
         peak_wavelength=np.full(n, np.nan),
@@ -237,19 +266,22 @@ def write_record_windows(
         measured=True,
         record_start=record.start,
     )
-    windows = np.arange(grid.nt)[None, :] + starts[:, None]  # (n, nt)
-    eta = np.transpose(record.eta[:, windows], (1, 0, 2))  # (n, n_buoys, nt)
-    valid = np.transpose(record.valid[:, windows], (1, 0, 2))
+    measured = 0
     with WaveStoreWriter(out, layout, overwrite=overwrite) as writer:
         pending = writer.pending
-        if pending.size:
+        for first in range(0, pending.size, _WRITE_BATCH):  # a day of 5 Hz data at stride 1 would not fit at once
+            batch = pending[first : first + _WRITE_BATCH]
+            windows = np.arange(grid.nt)[None, :] + starts[batch, None]  # (b, nt)
+            valid = np.transpose(record.valid[:, windows], (1, 0, 2))  # (b, n_buoys, nt)
             writer.write(
-                pending,
-                buoy_eta=eta[pending],
-                buoy_valid=valid[pending].astype(np.int8),
-                window_start=record.time[starts[pending]],
+                batch,
+                buoy_eta=np.transpose(record.eta[:, windows], (1, 0, 2)),
+                buoy_valid=valid.astype(np.int8),
+                window_start=record.time[starts[batch]],
             )
         path = writer.finalize()
+    for start in starts:
+        measured += int(record.valid[:, start : start + grid.nt].sum())
     names = {code: name for name, code in SPLIT_CODES.items()}
     counts = {names[code]: int((split == code).sum()) for code in SPLIT_CODES.values()}
     used = {next(i for i, (a, b) in enumerate(record.segments) if a <= s < b) for s in starts}
@@ -257,6 +289,7 @@ def write_record_windows(
         path=Path(path),
         windows=counts,
         skipped=int((~keep).sum()),
-        gap_fraction=float(1.0 - valid.mean()) if valid.size else 0.0,
+        sparse=int(sparse.sum()),
+        gap_fraction=1.0 - measured / (n * record.n_buoys * grid.nt),
         segments=(len(record.segments), len(used)),
     )

@@ -64,6 +64,7 @@ TIME_UNITS: dict[str, float] = {
     "ms": 1e-3, "millisecond": 1e-3, "milliseconds": 1e-3,
     "min": 60.0, "minute": 60.0, "minutes": 60.0,
     "h": 3600.0, "hr": 3600.0, "hour": 3600.0, "hours": 3600.0,
+    "d": 86400.0, "day": 86400.0, "days": 86400.0,
 }
 """Units of a numeric time axis (without a reference date), and their size in seconds."""
 
@@ -234,6 +235,8 @@ def _check_time_axis(record: RawRecord) -> None:
 def _seconds_from_datetimes(values: np.ndarray) -> tuple[np.ndarray, str]:
     """datetime64 values -> (seconds after the first, ISO time of the first)."""
     values = values.astype("datetime64[ns]")
+    if values.size == 0:
+        return np.zeros(0), None
     if np.isnat(values).any():
         seconds = np.full(values.shape, np.nan)
         good = ~np.isnat(values)
@@ -255,6 +258,8 @@ def _seconds_from_units(values: np.ndarray, units: str, where: Path, name: str) 
             f"{where}: time axis {name!r} has units {units!r}, expected s, ms, min, h or '<unit> since <date>'"
         )
     seconds = np.asarray(values, dtype=np.float64) * factor
+    if seconds.size == 0:
+        return seconds, None
     start = None
     if match:
         try:
@@ -276,6 +281,8 @@ def _read_netcdf(path: Path, time_name: str | None, variables: Sequence[str] | N
     except Exception as error:  # noqa: BLE001 - any reader failure means "not readable netCDF"
         raise RecordError(f"{path}: not a readable netCDF file ({type(error).__name__}: {error})") from None
     with dataset:
+        if time_name is None and variables:
+            time_name = _time_of_variable(dataset, str(list(variables)[0]), path)
         time_name = time_name or _netcdf_time_name(dataset, path)
         if time_name not in dataset.variables:
             raise RecordError(f"{path}: no time variable {time_name!r}, the file has {sorted(map(str, dataset.variables))}")
@@ -287,8 +294,9 @@ def _read_netcdf(path: Path, time_name: str | None, variables: Sequence[str] | N
         if np.issubdtype(values.dtype, np.datetime64):
             seconds, start = _seconds_from_datetimes(values)
         elif np.issubdtype(values.dtype, np.timedelta64):
-            seconds, start = values.astype("timedelta64[ns]").astype(np.float64) * 1e-9, None
-            seconds = seconds - seconds[0]
+            deltas = values.astype("timedelta64[ns]")
+            seconds = np.where(np.isnat(deltas), np.nan, deltas.astype(np.int64) * 1e-9)
+            seconds, start = (seconds - seconds[0] if seconds.size else seconds), None
         elif np.issubdtype(values.dtype, np.number):
             time_units = time_variable.attrs.get("units", time_variable.encoding.get("units"))
             if time_units is None:
@@ -309,6 +317,8 @@ def _read_netcdf(path: Path, time_name: str | None, variables: Sequence[str] | N
                 raise RecordError(
                     f"{path}: variable {name!r} has dims {variable.dims}, expected ({time_dim},) or ({time_dim}, buoy)"
                 )
+            if not np.issubdtype(variable.dtype, np.number):
+                raise RecordError(f"{path}: variable {name!r} holds {variable.dtype}, expected numbers (elevation)")
             factor = _variable_factor(variable.attrs.get("units"), units, path, name)
             if variable.ndim == 1:
                 series.append(np.asarray(variable.values, dtype=np.float64) * factor)
@@ -332,6 +342,22 @@ def _read_netcdf(path: Path, time_name: str | None, variables: Sequence[str] | N
         positions=positions,
         time_name=time_name,
     )
+
+
+def _time_of_variable(dataset, name: str, path: Path) -> str | None:
+    """The time coordinate along which variable ``name`` runs (None: let the search decide)."""
+    if name not in dataset.variables:
+        raise RecordError(f"{path}: no variable {name!r}, the file has {sorted(map(str, dataset.data_vars))}")
+    for dim in dataset[name].dims:
+        if dim in dataset.variables:
+            coordinate = dataset[dim]
+            if (
+                np.issubdtype(coordinate.dtype, np.datetime64)
+                or coordinate.attrs.get("axis") == "T"
+                or coordinate.attrs.get("standard_name") == "time"
+            ):
+                return str(dim)
+    return None
 
 
 def _netcdf_time_name(dataset, path: Path) -> str:
@@ -401,11 +427,18 @@ def _read_csv(
         table = pd.read_csv(path, comment="#", skipinitialspace=True)
     except Exception as error:  # noqa: BLE001 - any parser failure means "not readable CSV"
         raise RecordError(f"{path}: not a readable CSV file ({type(error).__name__}: {error})") from None
+    if len(table) < 2:
+        raise RecordError(f"{path}: {len(table)} data row(s), a record needs many")
     columns: dict[str, tuple[str, str | None]] = {}  # bare name -> (column, unit)
     for column in table.columns:
         match = _BRACKETED_UNIT.match(str(column))
         bare, unit = (match.group(1), match.group(2)) if match else (str(column).strip(), None)
+        if bare in columns:
+            raise RecordError(f"{path}: two columns are named {bare!r}")
         columns[bare] = (column, unit)
+    header_order = list(columns)
+    for bare, (column, unit) in list(columns.items()):  # the header as written names a column too
+        columns.setdefault(str(column).strip(), (column, unit))
     time_name = time_name or next((bare for bare in columns if bare.lower() == "time"), None)
     if time_name is None or time_name not in columns:
         raise RecordError(f"{path}: no time column {time_name or 'time'!r}, the columns are {list(columns)}; name it with --time")
@@ -422,7 +455,7 @@ def _read_csv(
                 f"{path}: time column {time_name!r} holds {bad!r}, expected numbers or ISO 8601 times"
             ) from None
         seconds, start = _seconds_from_datetimes(stamps.dt.tz_localize(None).to_numpy("datetime64[ns]"))
-    names = list(variables) if variables else [bare for bare in columns if bare != time_name]
+    names = list(variables) if variables else [bare for bare in header_order if columns[bare][0] != time_column]
     if not names:
         raise RecordError(f"{path}: no elevation column besides {time_name!r}")
     series = []
@@ -435,7 +468,9 @@ def _read_csv(
         unreadable = numbers.isna() & ~(table[column].isna() | text.str.lower().isin(["nan", "", "na", "null"]))
         if unreadable.any():
             row = int(np.flatnonzero(unreadable.to_numpy())[0])
-            raise RecordError(f"{path}: column {name!r} holds {table[column].iloc[row]!r} at row {row + 2}, expected a number")
+            raise RecordError(
+                f"{path}: column {name!r} holds {table[column].iloc[row]!r} in data row {row + 1}, expected a number"
+            )
         factor = _variable_factor(unit, units, path, name, "column") if unit is not None else _length_factor(units or "m")
         series.append(numbers.to_numpy(np.float64) * factor)
     return RawRecord(path=path, time=seconds, start=start, eta=np.stack(series), names=tuple(names), time_name=time_name)

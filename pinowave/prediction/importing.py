@@ -248,6 +248,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{100 * summary.gap_fraction:.2f} % of the buoy samples fill gaps; "
         f"{summary.segments[1]} of {summary.segments[0]} gap-free segments used"
         + (f"; {summary.skipped} overlapping windows left out at split boundaries" if summary.skipped else "")
+        + (f"; {summary.sparse} windows left out, mostly gaps" if summary.sparse else "")
         + ")"
     )
     return 0

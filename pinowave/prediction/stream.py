@@ -206,17 +206,19 @@ def stream(
     dx, dt = float(layout["dx"]), float(layout["dt"])
     x = np.arange(int(layout["nx"])) * dx
     t = np.arange(int(layout["nt"])) * dt
-    nt_record = setup.grid.nt  # window length in record samples
+    # The model reads every t_stride-th record sample: a window spans (nt - 1) t_stride + 1
+    # samples, and its last one is "now".
+    span = (int(layout["nt"]) - 1) * t_stride + 1
     every_steps = int(round(every / record.dt))
     if every_steps < 1 or abs(every_steps * record.dt - every) > 1e-6 * max(every, 1.0):
         raise ForecastError(f"--every {every:g} s is not a multiple of the record step {record.dt:g} s")
     first = int(round(start / record.dt))
     last_end = record.time.size - 1 if stop is None else min(record.time.size - 1, int(math.floor(stop / record.dt + 1e-9)))
-    window_starts = np.arange(first, last_end - nt_record + 2, every_steps)
+    window_starts = np.arange(first, last_end - span + 2, every_steps)
     if window_starts.size == 0:
         raise ForecastError(
             f"{input}: the record from {start:g} s to {record.time[last_end]:g} s is shorter than one window "
-            f"({nt_record * record.dt:g} s)"
+            f"({span * record.dt:g} s)"
         )
     state = _state_index(state_time, t, Path(input))
     buoys_on_model = setup.buoy_index // int(layout.get("x_stride", 1))
@@ -231,7 +233,8 @@ def stream(
     propagation = _propagation_settings(reconstructor, dx, dt, max_wavenumber, time_step)
 
     settings = {
-        "model": model, "input": str(Path(input).resolve()), "horizon": horizon, "every": every, "order": order,
+        "model": str(Path(model).resolve()) if Path(model).is_file() else model, "input": str(Path(input).resolve()),
+        "time": time, "variables": variables, "units": units, "time_units": time_units, "tolerance": tolerance, "horizon": horizon, "every": every, "order": order,
         "points": points.tolist(), "start": start, "stop": stop, "fields": fields, "skill_bin": skill_bin,
         "max_gap": max_gap, "state": state, "energy_fraction": energy_fraction, **propagation,
         "buoy_index": setup.buoy_index.tolist(), "names": list(record.names),
@@ -262,7 +265,8 @@ def stream(
 
     done, run_id = 0, None
     if resume:
-        done, run_id = _recover(out_path, settings, growing)
+        expected_ends = record.time[window_starts + span - 1]
+        done, run_id = _recover(out_path, settings, growing, expected_ends)
     else:
         if experiment is not None:
             run_id = _start_run(tracking_uri, experiment, settings)
@@ -281,12 +285,12 @@ def stream(
         with _Progress(progress, window_starts.size, done) as bar:
             for update in range(done, window_starts.size):
                 begin = int(window_starts[update])
-                end = begin + nt_record - 1
+                end = begin + span - 1
                 if realtime_factor > 0:  # wait until "now" has come at the requested pace
-                    due = (record.time[end] - record.time[int(window_starts[done]) + nt_record - 1]) / realtime_factor
+                    due = (record.time[end] - record.time[int(window_starts[done]) + span - 1]) / realtime_factor
                     clock.sleep(max(0.0, due - (clock.perf_counter() - began)))
                 row = _update(
-                    record, begin, end, nt_record, t_stride, reconstructor, target, x, t, sensor_x, layout, horizon,
+                    record, begin, end, t_stride, reconstructor, target, x, t, sensor_x, layout, horizon,
                     state, order, energy_fraction, propagation, points, n_buoys, lead, lead_bin, bin_edges, fields,
                 )
                 _append(file, row, growing)
@@ -328,7 +332,7 @@ def _check_settings(horizon, every, order, skill_bin, realtime_factor, energy_fr
         raise ForecastError(f"--stop must be after --start ({start:g} s), got {stop!r}")
 
 
-def _update(record, begin, end, nt_record, t_stride, reconstructor, target, x, t, sensor_x, layout, horizon, state,
+def _update(record, begin, end, t_stride, reconstructor, target, x, t, sensor_x, layout, horizon, state,
             order, energy_fraction, propagation, points, n_buoys, lead, lead_bin, bin_edges, fields) -> dict:
     """One update: reconstruct the window [begin, end], forecast, score against the record."""
     n_lead = lead.size
@@ -430,14 +434,30 @@ def _append(file: h5py.File, row: dict, growing: dict) -> None:
     file.flush()
 
 
-def _recover(path: Path, settings: dict, growing: dict) -> tuple[int, str | None]:
+def _recover(path: Path, settings: dict, growing: dict, expected_ends: np.ndarray) -> tuple[int, str | None]:
     """Check an existing stream's settings; copy its finished updates into a fresh file
-    that replaces it. Returns the number of finished updates and the MLflow run id."""
+    that replaces it. Returns the number of finished updates and the MLflow run id.
+
+    An update counts as finished only if its ``window_end`` is the one this walk computes
+    (``expected_ends``): a row of a changed record, or one resized but never written before
+    a crash, is done again."""
     try:
         old = h5py.File(path, "r", swmr=True)
     except OSError as error:
         raise ForecastError(f"{path}: exists but is not a readable stream file ({error}); pass --overwrite true") from None
     part = path.with_name(path.name + ".resume.part")
+    try:
+        return _copy_finished(old, path, part, settings, growing, expected_ends)
+    except BaseException as error:
+        part.unlink(missing_ok=True)
+        if isinstance(error, (OSError, KeyError)):
+            raise ForecastError(
+                f"{path}: cannot resume the stream ({type(error).__name__}: {error}); pass --overwrite true"
+            ) from None
+        raise
+
+
+def _copy_finished(old, path: Path, part: Path, settings: dict, growing: dict, expected_ends: np.ndarray) -> tuple[int, str | None]:
     with old:
         if "pinowave_stream" not in old.attrs:
             raise ForecastError(f"{path}: exists and is not a pinowave stream file; pass --overwrite true to replace it")
@@ -448,7 +468,11 @@ def _recover(path: Path, settings: dict, growing: dict) -> tuple[int, str | None
                     f"{path}: holds a stream with {key} = {stored.get(key)!r}, now {settings.get(key)!r}; "
                     "pass --overwrite true to start afresh, or another --out"
                 )
-        done = int(old[_COMMIT].shape[0])
+        stored_ends = old[_COMMIT][()]
+        done = min(stored_ends.size, expected_ends.size)
+        matching = np.isclose(stored_ends[:done], expected_ends[:done], rtol=0, atol=1e-6)
+        if not matching.all():
+            done = int(np.flatnonzero(~matching)[0])
         run_id = str(old.attrs.get("mlflow_run_id", "")) or None
         with h5py.File(part, "w", libver="latest") as new:
             for key, value in old.attrs.items():

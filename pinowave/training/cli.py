@@ -434,7 +434,7 @@ class PinowaveCLI(LightningCLI):
 
 
 def resolve_config_arguments(args: Sequence[str]) -> list[str]:
-    """``args`` with each ``--config NAME`` that is not a file replaced by the packaged
+    """``args`` with each ``--config NAME`` (or ``-c NAME``) that is not a file replaced by the packaged
     training config of that name (``pinowave.configs``); inline YAML is left as it is.
 
     Raises:
@@ -444,7 +444,7 @@ def resolve_config_arguments(args: Sequence[str]) -> list[str]:
     index = 0
     while index < len(args):
         item = args[index]
-        if item == "--config" and index + 1 < len(args):
+        if item in ("--config", "-c") and index + 1 < len(args):
             resolved += [item, _resolved_config(args[index + 1])]
             index += 2
             continue
