@@ -397,30 +397,17 @@ class _progress_bar:
         return self._bar.__exit__(*exc_info)
 
 
-def _parser():
-    from jsonargparse import ActionConfigFile, ArgumentParser
-
-    parser = ArgumentParser(prog="pinowave forecast", description=__doc__.split("\n\n")[0], exit_on_error=False)
-    parser.add_argument("--config", action=ActionConfigFile, help="YAML file with any of the options below")
-    parser.add_function_arguments(forecast, as_positional=False, skip={"progress"})
-    return parser
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``pinowave forecast``; ``argv`` excludes the subcommand."""
-    from argparse import ArgumentError
+    from pinowave.prediction.commands import run_command
 
-    from pinowave.training.errors import one_line, user_errors
+    return run_command(
+        forecast, argv, prog="pinowave forecast", description=__doc__.split("\n\n")[0], report=_report,
+        skip={"progress"},
+    )
 
-    try:
-        args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
-        options = {key: value for key, value in vars(args).items() if key != "config"}
-        summary = forecast(**options)
-    except (ArgumentError, *user_errors()) as error:
-        print(f"pinowave: error: {one_line(error)}", file=sys.stderr)
-        return 2
-    except SystemExit as exit_:  # --help, --print_config
-        return exit_.code if isinstance(exit_.code, int) else 0
+
+def _report(summary: ForecastSummary, options: dict) -> None:
     out = options["out"]
     line = (
         f"pinowave forecast: wrote {summary.samples} forecasts to {out} (per sample: reconstruction "
@@ -441,4 +428,3 @@ def main(argv: Sequence[str] | None = None) -> int:
                     f"from the true state {summary.skill['ssp_true_state'][row]:.3f}"
                 )
         print(f"  reconstruction SSP(eta) of the same samples: {summary.reconstruction_ssp:.3f}; table in {_skill_paths(Path(out))[0]}")
-    return 0

@@ -28,7 +28,6 @@ buoy dimension with length units). Every position must lie on a grid point (with
 from __future__ import annotations
 
 import math
-import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -217,30 +216,16 @@ def import_record(
     )
 
 
-def _parser():
-    from jsonargparse import ActionConfigFile, ArgumentParser
-
-    parser = ArgumentParser(prog="pinowave import", description=__doc__.split("\n\n")[0], exit_on_error=False)
-    parser.add_argument("--config", action=ActionConfigFile, help="YAML file with any of the options below")
-    parser.add_function_arguments(import_record, as_positional=False)
-    return parser
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``pinowave import``; ``argv`` excludes the subcommand."""
-    from argparse import ArgumentError
+    from pinowave.prediction.commands import run_command
 
-    from pinowave.training.errors import one_line, user_errors
+    return run_command(
+        import_record, argv, prog="pinowave import", description=__doc__.split("\n\n")[0], report=_report
+    )
 
-    try:
-        args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
-        options = {key: value for key, value in vars(args).items() if key != "config"}
-        summary = import_record(**options)
-    except (ArgumentError, *user_errors()) as error:
-        print(f"pinowave: error: {one_line(error)}", file=sys.stderr)
-        return 2
-    except SystemExit as exit_:  # --help, --print_config
-        return exit_.code if isinstance(exit_.code, int) else 0
+
+def _report(summary: ImportSummary, options: dict) -> None:
     windows = summary.windows
     print(
         f"pinowave import: wrote {sum(windows.values())} windows to {summary.path} "
@@ -251,4 +236,3 @@ def main(argv: Sequence[str] | None = None) -> int:
         + (f"; {summary.sparse} windows left out, mostly gaps" if summary.sparse else "")
         + ")"
     )
-    return 0

@@ -76,8 +76,8 @@ class StreamSummary:
         path: The stream file.
         updates: Finished updates in the file (all of them once the walk is complete).
         resumed_at: Update the walk started at in this call (0 for a fresh stream).
-        skipped: Updates skipped for a gap.
-        diverged: Updates whose HOSM run diverged.
+        skipped: Updates of the file skipped for a gap.
+        diverged: Updates of the file whose HOSM run diverged.
         latency_s: Mean time of one update in this call (reconstruction + forecast) [s].
         reconstruction_s, propagation_s: Its split [s].
         skill: ``lead_s`` (bin centres) and ``ssp`` pooled over all updates of the file.
@@ -294,8 +294,6 @@ def stream(
                     state, order, energy_fraction, propagation, points, n_buoys, lead, lead_bin, bin_edges, fields,
                 )
                 _append(file, row, growing)
-                summary.skipped += int(row["status"] == _STATUS_SKIPPED)
-                summary.diverged += int(row["status"] == _STATUS_DIVERGED)
                 timing += (row["reconstruction_s"], row["propagation_s"])
                 walked += row["status"] != _STATUS_SKIPPED
                 summary.updates = update + 1
@@ -309,6 +307,8 @@ def stream(
         summary.reconstruction_s, summary.propagation_s = timing / walked
         summary.latency_s = float(timing.sum() / walked)
     result = read_stream(out_path)
+    summary.skipped = int((result["status"] == _STATUS_SKIPPED).sum())  # over the whole file, resumed or not
+    summary.diverged = int((result["status"] == _STATUS_DIVERGED).sum())
     centres = 0.5 * (bin_edges[1:] + bin_edges[:-1])
     summary.skill = {"lead_s": centres, "ssp": pooled_ssp(result["skill_sums"].sum(axis=0))}
     if tracker is not None:
@@ -531,15 +531,12 @@ def _start_run(tracking_uri: str | None, experiment: str, settings: dict) -> str
     from mlflow import MlflowClient
     from mlflow.entities import Param
 
-    from pinowave.tracking.settings import EXPERIMENT_KIND_TAG, MODEL_TRAINING_KIND, check_tracking_server, resolve_tracking_uri
+    from pinowave.tracking.settings import check_tracking_server, model_training_experiment, resolve_tracking_uri
 
     uri = resolve_tracking_uri(tracking_uri)
     check_tracking_server(uri)
     client = MlflowClient(uri)
-    found = client.get_experiment_by_name(experiment)
-    experiment_id = found.experiment_id if found else client.create_experiment(experiment)
-    if found is None or EXPERIMENT_KIND_TAG not in found.tags:
-        client.set_experiment_tag(experiment_id, EXPERIMENT_KIND_TAG, MODEL_TRAINING_KIND)
+    experiment_id = model_training_experiment(client, experiment)
     run = client.create_run(experiment_id, run_name="stream", tags={"pinowave.kind": "stream"})
     client.log_batch(run.info.run_id, params=[Param(k, str(v)[:6000]) for k, v in settings.items()])
     return run.info.run_id
@@ -580,30 +577,16 @@ class _Tracker:
         self._client.set_terminated(self._run_id, status="FINISHED")
 
 
-def _parser():
-    from jsonargparse import ActionConfigFile, ArgumentParser
-
-    parser = ArgumentParser(prog="pinowave stream", description=__doc__.split("\n\n")[0], exit_on_error=False)
-    parser.add_argument("--config", action=ActionConfigFile, help="YAML file with any of the options below")
-    parser.add_function_arguments(stream, as_positional=False, skip={"progress"})
-    return parser
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``pinowave stream``; ``argv`` excludes the subcommand."""
-    from argparse import ArgumentError
+    from pinowave.prediction.commands import run_command
 
-    from pinowave.training.errors import one_line, user_errors
+    return run_command(
+        stream, argv, prog="pinowave stream", description=__doc__.split("\n\n")[0], report=_report, skip={"progress"}
+    )
 
-    try:
-        args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
-        options = {key: value for key, value in vars(args).items() if key != "config"}
-        summary = stream(**options)
-    except (ArgumentError, *user_errors()) as error:
-        print(f"pinowave: error: {one_line(error)}", file=sys.stderr)
-        return 2
-    except SystemExit as exit_:  # --help, --print_config
-        return exit_.code if isinstance(exit_.code, int) else 0
+
+def _report(summary: StreamSummary, options: dict) -> None:
     resumed = f", resumed at update {summary.resumed_at}" if summary.resumed_at else ""
     print(
         f"pinowave stream: {summary.updates} updates in {summary.path}{resumed} "
@@ -614,4 +597,3 @@ def main(argv: Sequence[str] | None = None) -> int:
     shown = [f"{lead:.0f} s: {value:.3f}" for lead, value in zip(skill.get("lead_s", []), skill.get("ssp", [])) if math.isfinite(value)]
     if shown:
         print("  SSP of forecast vs buoys inside the zone, by lead: " + ", ".join(shown))
-    return 0

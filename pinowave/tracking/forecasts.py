@@ -14,12 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from pinowave.tracking.settings import (
-    EXPERIMENT_KIND_TAG,
-    MODEL_TRAINING_KIND,
-    check_tracking_server,
-    resolve_tracking_uri,
-)
+from pinowave.tracking.settings import check_tracking_server, model_training_experiment, resolve_tracking_uri
 
 __all__ = ["log_forecast_scores"]
 
@@ -49,10 +44,7 @@ def log_forecast_scores(
     uri = resolve_tracking_uri(tracking_uri)
     check_tracking_server(uri)
     client = MlflowClient(uri)
-    found = client.get_experiment_by_name(experiment)
-    experiment_id = found.experiment_id if found else client.create_experiment(experiment)
-    if found is None or EXPERIMENT_KIND_TAG not in found.tags:
-        client.set_experiment_tag(experiment_id, EXPERIMENT_KIND_TAG, MODEL_TRAINING_KIND)
+    experiment_id = model_training_experiment(client, experiment)
     run = client.create_run(experiment_id, run_name="forecast-skill", tags={"pinowave.kind": "forecast"})
     run_id = run.info.run_id
     try:

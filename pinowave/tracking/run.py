@@ -12,10 +12,9 @@ from mlflow.entities import Param
 
 from pinowave.tracking.logger import EpochMLFlowLogger, flatten_config
 from pinowave.tracking.settings import (
-    EXPERIMENT_KIND_TAG,
-    MODEL_TRAINING_KIND,
     MlflowSettings,
     check_tracking_server,
+    model_training_experiment,
     resolve_tracking_uri,
 )
 
@@ -62,11 +61,7 @@ def start_run(
         run_id=resume_run_id,
     )
     client, run_id = logger.experiment, logger.run_id
-    # MLflow 3's UI shows an untagged experiment in its GenAI view ("Send your first trace");
-    # this tag makes it a model-training experiment: Runs table, metric charts, Logged models.
-    experiment = client.get_experiment(client.get_run(run_id).info.experiment_id)
-    if EXPERIMENT_KIND_TAG not in experiment.tags:
-        client.set_experiment_tag(experiment.experiment_id, EXPERIMENT_KIND_TAG, MODEL_TRAINING_KIND)
+    model_training_experiment(client, client.get_experiment(client.get_run(run_id).info.experiment_id).name)
     flat = {key: value[:_MAX_PARAM_LENGTH] for key, value in flatten_config(config).items()}
     if resume_run_id is not None:
         logged = client.get_run(run_id).data.params

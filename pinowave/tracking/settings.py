@@ -26,6 +26,7 @@ __all__ = [
     "MlflowSettings",
     "TrackingUnavailable",
     "check_tracking_server",
+    "model_training_experiment",
     "resolve_tracking_uri",
     "run_page_url",
     "ui_command",
@@ -88,6 +89,23 @@ def resolve_tracking_uri(configured: str | None = None) -> str:
     if configured:
         return configured
     return os.environ.get(TRACKING_URI_ENV) or DEFAULT_TRACKING_URI
+
+
+def model_training_experiment(client, name: str) -> str:
+    """The id of experiment ``name`` (created if missing), tagged for MLflow's model-training view.
+
+    MLflow 3's UI shows an untagged experiment in its GenAI view ("Send your first trace");
+    the tag makes it a model-training experiment: Runs table, metric charts, Logged models.
+
+    Args:
+        client: An ``mlflow.MlflowClient``.
+        name: The experiment name.
+    """
+    found = client.get_experiment_by_name(name)
+    experiment_id = found.experiment_id if found else client.create_experiment(name)
+    if found is None or EXPERIMENT_KIND_TAG not in found.tags:
+        client.set_experiment_tag(experiment_id, EXPERIMENT_KIND_TAG, MODEL_TRAINING_KIND)
+    return experiment_id
 
 
 def ui_command(tracking_uri: str) -> str:
