@@ -167,7 +167,7 @@ def _train(tmp_path_factory) -> TrainedRun:
     uri = f"sqlite:///{root / 'mlflow.db'}"
     config = tiny_config(
         store, root, tracking_uri=uri, trainer={"max_epochs": 2},
-        mlflow={"registered_model_name": "tiny-pino", "panel_samples": [9, 11]},
+        mlflow={"register_as": "tiny-pino", "panel_samples": [9, 11]},
     )
     result = fit_from_config(config, run_test=True, mlflow_run_name="tiny", mlflow_tags={"purpose": "tests"})
     return TrainedRun(store=store, root=root, tracking_uri=uri, result=result)

@@ -61,7 +61,9 @@ class MlflowSettings:
         log_model: Log the best weights as an MLflow model at the end of ``fit``, loadable by
             ``pinowave reconstruct --model runs:/<run_id>/model`` and ``mlflow.pyfunc.load_model``
             (a LoggedModel of weights and config, no pickle: ``pinowave.tracking.models``).
-        registered_model_name: Also register that model under this name in the model registry.
+        register_as: Also register that model under this name in the model registry (a new
+            version each run; ``models:/<name>/<version>`` and ``models:/<name>@<alias>``
+            then load it).
         panel_samples: Sample ids (the ``sample`` coordinate of the file) of the test samples
             drawn as reconstruction panels; ``None`` draws the test samples with the median and
             the largest SSP(eta) (the first test sample when the file has no ground truth).
@@ -73,7 +75,7 @@ class MlflowSettings:
     run_name: str | None = None
     tags: dict[str, str] = field(default_factory=dict)
     log_model: bool = True
-    registered_model_name: str | None = None
+    register_as: str | None = None
     panel_samples: list[int] | None = None
 
 

@@ -414,7 +414,7 @@ class PinowaveCLI(LightningCLI):
             metadata=metadata,
             input_shape=tuple(example.shape),
             output_shape=(datamodule.nx, datamodule.nt),
-            registered_model_name=settings.registered_model_name,
+            registered_model_name=settings.register_as,
             input_example=example.numpy()[None].astype("float32"),
         )
 

@@ -98,6 +98,11 @@ def _sweep_parser(prog: str, *, launcher: bool) -> argparse.ArgumentParser:
             action="store_true",
             help="queue the failed trials again (after a fix, or on a larger machine)",
         )
+        parser.add_argument(
+            "--register-as",
+            metavar="NAME",
+            help="when the study is complete, register its best trial's model under NAME (a new version)",
+        )
     return parser
 
 
@@ -163,6 +168,7 @@ def sweep_main(argv: Sequence[str] | None = None) -> int:
         where = redact(session.storage_url)
         log.info("study %s in %s: %s", session.spec.study_name, where, progress.describe())
         if progress.complete and progress.waiting == 0:
+            _register_best(session, args.register_as)
             print_report(build_report(session.study))
             return 0
         if session.runs is not None and session.parent_run_id:
@@ -177,7 +183,7 @@ def sweep_main(argv: Sequence[str] | None = None) -> int:
                 status = _launch_workers(args, session)
         except KeyboardInterrupt:
             status = EXIT_INTERRUPTED
-        _finish(session)
+        _finish(session, args.register_as)
     return status
 
 
@@ -287,8 +293,21 @@ def _stop_workers(workers: list[subprocess.Popen]) -> None:
             worker.wait()
 
 
-def _finish(session: Session) -> None:
-    """Close the parent run when no trial is left running, and print the table."""
+def _register_best(session: Session, name: str | None) -> None:
+    if not name or session.runs is None:
+        return
+    try:
+        version = session.runs.register_best_model(session.study, name)
+    except MlflowException as error:
+        log.warning("MLflow: cannot register the best model as %s: %s", name, error.message)
+        return
+    if version is not None:
+        log.info("registered the best trial's model as models:/%s/%s", name, version)
+
+
+def _finish(session: Session, register_as: str | None = None) -> None:
+    """Close the parent run when no trial is left running, register the best model if asked,
+    and print the table."""
     progress = study_progress(session.study, session.storage, session.spec)
     log.info("study %s: %s", session.spec.study_name, progress.describe())
     report = build_report(session.study)
@@ -301,6 +320,8 @@ def _finish(session: Session) -> None:
             session.runs.close_parent(session.parent_run_id, session.study, progress.complete)
         except MlflowException as error:
             log.warning("MLflow: cannot close the parent run: %s", error.message)
+        if progress.complete:
+            _register_best(session, register_as)
     print_report(report)
 
 

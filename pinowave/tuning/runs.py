@@ -126,6 +126,31 @@ class StudyRuns:
         status = RunStatus.FINISHED if complete else RunStatus.KILLED
         self.client.set_terminated(parent_run_id, RunStatus.to_string(status))
 
+    def register_best_model(self, study: optuna.Study, name: str) -> str | None:
+        """Register the LoggedModel of the study's best trial under ``name``; returns the new
+        version, None if the best trial logged no model."""
+        best = _best_trial(study)
+        child = best.user_attrs.get(MLFLOW_RUN_ATTR) if best is not None else None
+        if not child:
+            log.warning("the study has no best trial with an MLflow run; nothing registered")
+            return None
+        models = self.client.search_logged_models(
+            experiment_ids=[self.experiment_id()], filter_string=f"source_run_id = '{child}'"
+        )
+        if not models:
+            log.warning("best trial %d logged no model; nothing registered", best.number)
+            return None
+        model = max(models, key=lambda found: found.creation_timestamp or 0)
+        try:
+            self.client.create_registered_model(name)
+        except MlflowException:
+            pass  # already registered: add a version
+        version = self.client.create_model_version(
+            name, source=f"models:/{model.model_id}", run_id=child, model_id=model.model_id,
+            tags={"optuna.study_name": study.study_name, "optuna.trial_number": str(best.number)},
+        )
+        return str(version.version)
+
     def log_artifacts(self, parent_run_id: str, paths: Iterable[Path], folder: str) -> None:
         """Attach files (the report) to the parent run under ``folder``."""
         for path in paths:
