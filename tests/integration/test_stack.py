@@ -196,7 +196,8 @@ def test_fit_then_test_tracked_on_the_server(stack, workspace):
     store = workspace / "store.h5"
     config = write_training_config(workspace, store, "fit-test")
     env = environment(stack)
-    pinowave(["fit", "--config", str(config)], cwd=workspace, env=env)
+    pinowave(["fit", "--config", str(config), "--mlflow.register_as", "stack-pino", "--test_after_fit", "true"],
+             cwd=workspace, env=env)
 
     client = MlflowClient(stack.tracking_uri)
     experiment = client.get_experiment_by_name("fit-test")
@@ -210,6 +211,18 @@ def test_fit_then_test_tracked_on_the_server(stack, workspace):
     assert "config.yaml" in files, sorted(files)
     assert {"model/MLmodel", "model/data/pinowave/weights.pt"} <= logged_model_files(client, run_id)
     check_logged_model(stack, run_id, store)
+    # through the server's REST API: the dataset input, the registered version, the model's test metrics
+    (dataset_input,) = client.get_run(run_id).inputs.dataset_inputs
+    assert dataset_input.dataset.name == "store.h5" and dataset_input.dataset.digest
+    (version,) = client.search_model_versions("name = 'stack-pino'")
+    assert version.run_id == run_id
+    (model,) = [m for m in client.search_logged_models(experiment_ids=[experiment.experiment_id]) if m.source_run_id == run_id]
+    assert version.model_id == model.model_id
+    assert math.isfinite({metric.key: metric.value for metric in model.metrics}["test/ssp_eta"])
+    from pinowave.tracking.models import load_logged_model
+
+    registered, _ = load_logged_model("models:/stack-pino/1", tracking_uri=stack.tracking_uri)  # weights only
+    assert sum(p.numel() for p in registered.parameters()) > 0
 
     checkpoints = sorted((workspace / "checkpoints" / run_id).glob("best-*.ckpt"))
     assert checkpoints, "fit wrote no best checkpoint"
