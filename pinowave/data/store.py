@@ -43,6 +43,8 @@ from typing import Any
 import h5py
 import numpy as np
 
+from pinowave.errors import first_line
+
 SCHEMA_VERSION: int = 2
 """Value of the root attribute ``pinowave_schema`` this module writes."""
 
@@ -943,7 +945,7 @@ def _megabytes(n_bytes: float) -> str:
 
 def _io_reason(error: BaseException) -> str:
     """The first line of an I/O error's message (HDF5's run over several)."""
-    return str(error).splitlines()[0] if str(error) else type(error).__name__
+    return first_line(error)
 
 
 def _flatten(value: Any, prefix: str = "") -> dict[str, Any]:

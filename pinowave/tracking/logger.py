@@ -8,6 +8,8 @@ from typing import Any
 from lightning.pytorch.loggers import MLFlowLogger
 from lightning.pytorch.utilities.rank_zero import rank_zero_only, rank_zero_warn
 
+from pinowave.errors import first_line
+
 __all__ = ["EpochMLFlowLogger", "flatten_config"]
 
 
@@ -32,7 +34,7 @@ class EpochMLFlowLogger(MLFlowLogger):
     def mark_tracking_lost(self, error: BaseException, what: str) -> None:
         """Stop tracking this run after ``error`` while doing ``what``; warn once."""
         if not self.tracking_lost:
-            reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+            reason = first_line(error)
             rank_zero_warn(
                 f"pinowave: MLflow tracking at {self._tracking_uri} failed while {what} ({reason[:200]}); "
                 f"training continues without tracking run {self.run_id}"

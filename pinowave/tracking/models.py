@@ -26,6 +26,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from pinowave.errors import first_line
+
 __all__ = ["MODEL_ARTIFACT_PATH", "ModelLoadError", "link_metrics_to_model", "load_logged_model", "log_model"]
 
 MODEL_ARTIFACT_PATH = "model"
@@ -228,7 +230,7 @@ def load_logged_model(model_uri: str, tracking_uri: str | None = None) -> tuple[
             local = download_artifacts(artifact_uri=f"{model_uri.rstrip('/')}/{pyfunc['data']}", dst_path=scratch)
             module, _ = load_model_folder(local)
     except MlflowException as error:
-        raise ModelLoadError(f"{model_uri}: {_first_line(error.message)}") from None
+        raise ModelLoadError(f"{model_uri}: {first_line(error.message, 'unknown MLflow error')}") from None
     except ModelFolderError as error:
         raise ModelLoadError(f"{model_uri}: {error}") from None
     except OSError as error:
@@ -238,5 +240,4 @@ def load_logged_model(model_uri: str, tracking_uri: str | None = None) -> tuple[
     return module, metadata
 
 
-def _first_line(text: str) -> str:
-    return str(text).strip().splitlines()[0] if str(text).strip() else "unknown MLflow error"
+

@@ -22,6 +22,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from pinowave.errors import first_line
+
 __all__ = ["MODEL_FORMAT", "CONFIG_FILE", "WEIGHTS_FILE", "PinowavePyfunc", "load_model_folder", "write_model_folder"]
 
 MODEL_FORMAT = 1
@@ -72,7 +74,7 @@ def load_model_folder(folder: str | Path) -> tuple[torch.nn.Module, dict[str, An
     try:
         state = torch.load(folder / WEIGHTS_FILE, map_location="cpu", weights_only=True)
     except Exception as error:  # noqa: BLE001 - any unreadable file is the same user error
-        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        reason = first_line(error)
         raise ModelFolderError(f"{folder / WEIGHTS_FILE}: not readable with weights_only=True ({reason})") from None
     hparams = {k: v for k, v in config["model"].items() if not k.startswith("_")}
     reconstructor = PINOModule(**hparams).reconstructor
@@ -80,7 +82,7 @@ def load_model_folder(folder: str | Path) -> tuple[torch.nn.Module, dict[str, An
         reconstructor.load_state_dict(state)
     except RuntimeError as error:
         raise ModelFolderError(
-            f"{folder / WEIGHTS_FILE}: weights do not fit the network of its config ({str(error).splitlines()[0]})"
+            f"{folder / WEIGHTS_FILE}: weights do not fit the network of its config ({first_line(error)})"
         ) from None
     return reconstructor.eval(), config
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pinowave.errors import one_line
+
 __all__ = ["CheckpointError", "ReconstructionError", "TrainingConfigError", "one_line", "user_errors"]
 
 
@@ -52,9 +54,3 @@ def user_errors() -> tuple[type[BaseException], ...]:
         ModelLoadError,
         TrackingUnavailable,
     )
-
-
-def one_line(error: BaseException) -> str:
-    """An error message collapsed to one line (jsonargparse messages span several)."""
-    text = " ".join(part.strip() for part in str(error).splitlines() if part.strip())
-    return text or type(error).__name__

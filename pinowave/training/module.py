@@ -19,6 +19,7 @@ import torch
 from lightning.pytorch import LightningModule
 from torch import Tensor, nn
 
+from pinowave.errors import first_line
 from pinowave.metrics import SSP, ssp
 from pinowave.models import PINO, count_weights
 from pinowave.physics.regions import central_slices
@@ -333,7 +334,7 @@ def read_checkpoint(path: str) -> dict[str, Any]:
     try:
         checkpoint = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
     except (OSError, RuntimeError, EOFError, pickle.UnpicklingError, ValueError, AttributeError) as error:
-        reason = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        reason = first_line(error)
         raise CheckpointError(f"{path}: not a readable checkpoint ({reason})") from None
     layout = checkpoint.get(DATA_LAYOUT_KEY) if isinstance(checkpoint, dict) else None
     if layout is None or "hyper_parameters" not in checkpoint:

@@ -29,6 +29,7 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 from optuna.trial import FrozenTrial, TrialState
 
+from pinowave.errors import first_line
 from pinowave.tracking.logger import flatten_config
 from pinowave.tracking.models import MODEL_ARTIFACT_PATH
 from pinowave.tuning.errors import TuningError
@@ -86,7 +87,7 @@ class StudyRuns:
         except MlflowException as error:
             raise TrackingError(
                 f"MLflow {self.tracking_uri}: cannot use experiment {self.experiment_name!r} "
-                f"({_first_line(error.message)})"
+                f"({first_line(error.message)})"
             ) from None
 
     # -- the parent run -------------------------------------------------------------------------
@@ -308,6 +309,3 @@ def _now_ms() -> int:
     return int(time.time() * 1000)
 
 
-def _first_line(text: str) -> str:
-    lines = str(text).strip().splitlines()
-    return lines[0] if lines else ""

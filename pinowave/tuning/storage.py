@@ -22,6 +22,7 @@ from urllib.parse import unquote, urlsplit
 
 import optuna
 
+from pinowave.errors import first_line
 from pinowave.tuning.errors import StorageError
 
 DEFAULT_JOURNAL_NAME = "optuna-journal.log"
@@ -144,5 +145,4 @@ def _open_database(url: str) -> optuna.storages.BaseStorage:
 
 
 def _reason(error: BaseException) -> str:
-    text = str(error).strip()
-    return text.splitlines()[0] if text else type(error).__name__
+    return first_line(error)

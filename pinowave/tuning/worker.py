@@ -31,6 +31,7 @@ import optuna
 from optuna.exceptions import UpdateFinishedTrialError
 from optuna.trial import TrialState
 
+from pinowave.errors import first_line
 from pinowave.tuning.liveness import (
     FAILURE_KIND_ATTR,
     FAILURE_REASON_ATTR,
@@ -170,7 +171,7 @@ def run_trial(
             )
         raise KeyboardInterrupt from None
     except Exception as error:  # noqa: BLE001 - recorded, then re-raised below
-        reason = f"{type(error).__name__}: {_first_line(str(error))}"
+        reason = f"{type(error).__name__}: {first_line(str(error))}"
         log.error("trial %d raised an unexpected error:\n%s", trial.number, traceback.format_exc())
         attrs = {FAILURE_KIND_ATTR: "error", FAILURE_REASON_ATTR: reason}
         state = _tell(study, trial, TrialState.FAIL, attrs=attrs)
@@ -227,11 +228,6 @@ def _signals_ignored(restore: dict[int, Any]) -> Iterator[None]:
     finally:
         for signum, handler in restore.items():
             signal.signal(signum, handler if handler is not None else signal.SIG_DFL)
-
-
-def _first_line(text: str) -> str:
-    lines = text.strip().splitlines()
-    return lines[0] if lines else ""
 
 
 if __name__ == "__main__":
