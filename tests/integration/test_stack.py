@@ -217,7 +217,7 @@ def test_fit_then_test_tracked_on_the_server(stack, workspace):
     (version,) = client.search_model_versions("name = 'stack-pino'")
     assert version.run_id == run_id
     (model,) = [m for m in client.search_logged_models(experiment_ids=[experiment.experiment_id]) if m.source_run_id == run_id]
-    assert version.model_id == model.model_id
+    assert version.source == f"models:/{model.model_id}"  # the server's version record names the LoggedModel
     assert math.isfinite({metric.key: metric.value for metric in model.metrics}["test/ssp_eta"])
     from pinowave.tracking.models import load_logged_model
 
