@@ -104,6 +104,40 @@ def test_killed_stream_resumes_without_losing_or_repeating_updates(trained_run, 
     np.testing.assert_allclose(resumed["point_eta"], whole["point_eta"], rtol=1e-5, atol=1e-6)
 
 
+def test_a_reader_that_holds_the_file_never_stops_the_writer(trained_run, record, tmp_path, capsys, monkeypatch):  # noqa: F811
+    """A reader may open the output the instant it appears and keep it open, on a first run
+    and on a resume: the writer must never need to reopen a path a reader holds (errno 11)."""
+    import h5py
+
+    from pinowave.prediction import stream as stream_module
+
+    out = tmp_path / "stream.h5"
+    readers = []
+
+    def slip_in():
+        if out.exists():
+            readers.append(h5py.File(out, "r", swmr=True))
+
+    for name in ("_create", "_recover", "_publish"):
+        def wrapped(*args, _original=getattr(stream_module, name), **kwargs):
+            result = _original(*args, **kwargs)
+            slip_in()
+            return result
+
+        monkeypatch.setattr(stream_module, name, wrapped)
+    argv = _argv(trained_run.result.best_checkpoint, record, out, "--stop", 60)
+    try:
+        code, _, stderr = _stream(argv, capsys)
+        assert code == 0, stderr
+        code, stdout, stderr = _stream(argv, capsys)  # the first run's reader still holds the file
+        assert code == 0 and "resumed at update" in stdout, stderr
+        assert len(readers) >= 2
+    finally:
+        for reader in readers:
+            reader.close()
+    assert read_stream(out)["window_end"].size > 0
+
+
 def test_a_stream_of_other_settings_is_not_resumed(trained_run, record, tmp_path, capsys):  # noqa: F811
     model = trained_run.result.best_checkpoint
     out = tmp_path / "stream.h5"

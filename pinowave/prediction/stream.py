@@ -264,22 +264,22 @@ def stream(
     growing[_COMMIT] = ((), np.float64, "s", "time of the window's last sample after the record start")
 
     done, run_id = 0, None
+    part = out_path.with_name(out_path.name + ".part")
     if resume:
         expected_ends = record.time[window_starts + span - 1]
-        done, run_id = _recover(out_path, settings, growing, expected_ends)
+        done, run_id = _recover(out_path, part, settings, growing, expected_ends)
     else:
         if experiment is not None:
             run_id = _start_run(tracking_uri, experiment, settings)
-        _create(out_path, settings, static, growing, record.start, run_id)
+        _create(part, settings, static, growing, record.start, run_id)
+    file = _publish(part, out_path)
     tracker = _Tracker(tracking_uri, run_id) if run_id else None
     target = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     reconstructor = reconstructor.to(target).eval()
     summary = StreamSummary(path=out_path, updates=done, resumed_at=done, run_id=run_id)
     timing = np.zeros(2)
     walked = 0
-    file = h5py.File(out_path, "a", libver="latest")
     try:
-        file.swmr_mode = True
         running = file["skill_sums"][:done].sum(axis=(0, 1))
         began = clock.perf_counter()
         with _Progress(progress, window_starts.size, done) as bar:
@@ -401,6 +401,7 @@ def _update(record, begin, end, t_stride, reconstructor, target, x, t, sensor_x,
 
 
 def _create(path: Path, settings: dict, static: dict, growing: dict, record_start: str | None, run_id: str | None) -> None:
+    """Write an empty stream file at ``path`` (the ``.part`` that :func:`_publish` renames)."""
     from pinowave import __version__
 
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -434,9 +435,26 @@ def _append(file: h5py.File, row: dict, growing: dict) -> None:
     file.flush()
 
 
-def _recover(path: Path, settings: dict, growing: dict, expected_ends: np.ndarray) -> tuple[int, str | None]:
-    """Check an existing stream's settings; copy its finished updates into a fresh file
-    that replaces it. Returns the number of finished updates and the MLflow run id.
+def _publish(part: Path, path: Path) -> h5py.File:
+    """Open ``part`` for appending in SWMR mode, then rename it to ``path``; returns the open file.
+
+    A reader polls ``path`` at any moment. Were the file created there and reopened for
+    writing, a reader that slipped in between would hold its lock and the writer's open
+    would fail (errno 11). Renamed only once it is in SWMR mode, the file a reader finds
+    is always one it may open beside the writer; the open handle follows the rename."""
+    try:
+        file = h5py.File(part, "a", libver="latest")
+        file.swmr_mode = True
+    except BaseException:
+        part.unlink(missing_ok=True)
+        raise
+    os.replace(part, path)
+    return file
+
+
+def _recover(path: Path, part: Path, settings: dict, growing: dict, expected_ends: np.ndarray) -> tuple[int, str | None]:
+    """Check an existing stream's settings; copy its finished updates into ``part``, which
+    :func:`_publish` then puts in its place. Returns the number of finished updates and the MLflow run id.
 
     An update counts as finished only if its ``window_end`` is the one this walk computes
     (``expected_ends``): a row of a changed record, or one resized but never written before
@@ -445,7 +463,6 @@ def _recover(path: Path, settings: dict, growing: dict, expected_ends: np.ndarra
         old = h5py.File(path, "r", swmr=True)
     except OSError as error:
         raise ForecastError(f"{path}: exists but is not a readable stream file ({error}); pass --overwrite true") from None
-    part = path.with_name(path.name + ".resume.part")
     try:
         return _copy_finished(old, path, part, settings, growing, expected_ends)
     except BaseException as error:
@@ -492,7 +509,6 @@ def _copy_finished(old, path: Path, part: Path, settings: dict, growing: dict, e
                 raise ForecastError(f"{path}: stream file lacks {sorted(missing)[0]!r}; pass --overwrite true")
     with open(part, "rb+") as handle:
         os.fsync(handle.fileno())
-    os.replace(part, path)
     return done, run_id
 
 
