@@ -34,6 +34,7 @@ import json
 import math
 import os
 import shutil
+import tempfile
 import zlib
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -1017,12 +1018,23 @@ def check_output_path(path: Path, *, overwrite: bool) -> None:
         raise StoreError(f"{path}: is a folder, expected a file path")
     if path.exists() and not overwrite:
         raise StoreError(f"{path}: already exists; pass --overwrite (overwrite=True) to replace it")
-    folder = path.parent
+    check_output_folder(path.parent, str(path))
+
+
+def check_output_folder(folder: Path, label: str) -> None:
+    """StoreError (message starting with ``label``) unless ``folder`` is, or can be created
+    as, a writable folder: its nearest existing ancestor must be a writable folder."""
+    folder = Path(folder)
     existing = next((p for p in (folder, *folder.parents) if p.exists()), None)
     if existing is not None and not existing.is_dir():
-        raise StoreError(f"{path}: {existing} is a file, not a folder")
-    if existing is not None and not os.access(existing, os.W_OK | os.X_OK):
-        raise StoreError(f"{path}: folder {existing} is not writable")
+        raise StoreError(f"{label}: {existing} is a file, not a folder")
+    if existing is None:
+        return
+    try:  # a real probe: os.access says yes to root even on /proc or a read-only mount
+        with tempfile.TemporaryFile(dir=existing):
+            pass
+    except OSError as error:
+        raise StoreError(f"{label}: folder {existing} is not writable ({error.strerror or error})") from None
 
 
 class WaveStoreWriter:

@@ -48,7 +48,7 @@ from pinowave.tracking.settings import MlflowSettings, resolve_tracking_uri
 from pinowave.tracking.summary import print_summary
 from pinowave.training.callbacks import BEST_EPOCH_KEY, BEST_PREFIX, EPOCHS_RUN_KEY, FitHistory, RandomStates
 from pinowave.training.errors import TrainingConfigError, one_line, user_errors
-from pinowave.training.module import PINOModule, load_checkpoint, read_checkpoint
+from pinowave.training.module import DATA_LAYOUT_KEY, PINOModule, load_checkpoint, read_checkpoint
 
 __all__ = ["FitResult", "PinowaveCLI", "main"]
 
@@ -121,6 +121,7 @@ class PinowaveCLI(LightningCLI):
         self.mlflow_logger: MLFlowLogger | None = None
         self.tracking_uri: str | None = None
         self.fit_result: FitResult | None = None
+        self._checkpoint_layout: tuple[str, dict] | None = None  # (path, data layout) of --ckpt_path
         no_exit = {"exit_on_error": False}
         if args is not None:
             args = resolve_config_arguments(args)
@@ -161,7 +162,24 @@ class PinowaveCLI(LightningCLI):
         for name in LINKED_MODEL_ARGUMENTS:
             parser.link_arguments(f"data.{name}", f"model.{name}", apply_on="instantiate")
 
+    def _set_seed(self) -> None:
+        # Lightning's own version prints "Seed set to 0" on stderr, a line before every error
+        # message and every run; the seed is in the logged config.
+        from lightning.fabric.utilities.seed import seed_everything
+
+        config = self.config[self.subcommand] if self.subcommand else self.config
+        seed = config.get("seed_everything")
+        if seed is False:
+            return
+        config["seed_everything"] = seed_everything(None if seed is True else seed, workers=True, verbose=False)
+
     def before_instantiate_classes(self) -> None:
+        config = self.config.get(str(self.subcommand), self.config) if self.subcommand else self.config
+        root = (config.get("trainer") or {}).get("default_root_dir")
+        if root:
+            from pinowave.data.store import check_output_folder
+
+            check_output_folder(Path(str(root)), f"trainer.default_root_dir {root}")
         # A generation config named inside a training config is found beside that config
         # first (so a config folder can be moved or installed as a whole), then from the
         # working directory, then among the packaged ones (pinowave.configs).
@@ -193,6 +211,7 @@ class PinowaveCLI(LightningCLI):
             return
         # checked here, before any MLflow run exists: a bad file leaves nothing behind
         checkpoint = read_checkpoint(str(ckpt_path))
+        self._checkpoint_layout = (str(ckpt_path), dict(checkpoint[DATA_LAYOUT_KEY]))
         hparams = dict(checkpoint.get("hyper_parameters", {}))
         for name in ("_instantiator", "_class_path", "case", *LINKED_MODEL_ARGUMENTS):
             hparams.pop(name, None)
@@ -214,6 +233,11 @@ class PinowaveCLI(LightningCLI):
 
     # ------------------------------------------------------------------ trainer
     def instantiate_trainer(self, **kwargs: Any) -> Any:
+        if self._checkpoint_layout is not None and getattr(self, "datamodule", None) is not None:
+            # before the MLflow run starts: data of another grid than the checkpoint's would
+            # otherwise fail deep inside load_state_dict with a size mismatch
+            path, layout = self._checkpoint_layout
+            self.datamodule.check_layout(layout, f"the checkpoint {path}")
         config = self.config.get(str(self.subcommand), self.config)
         trainer_config = config.get("trainer", {})
         callbacks = list(self._get(self.config_init, "trainer", {}).get("callbacks") or [])
@@ -503,3 +527,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 def config_error(error: ArgumentError) -> TrainingConfigError:
     """The project exception for a config error of the parser."""
     return TrainingConfigError(one_line(error))
+

@@ -333,7 +333,13 @@ def read_checkpoint(path: str) -> dict[str, Any]:
         raise CheckpointError(f"{path}: not a readable checkpoint (not a torch.save zip archive: truncated or another kind of file)")
     try:
         checkpoint = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
-    except (OSError, RuntimeError, EOFError, pickle.UnpicklingError, ValueError, AttributeError) as error:
+    except pickle.UnpicklingError:
+        # torch's own message is a paragraph about its defaults; the user needs the gist
+        raise CheckpointError(
+            f"{path}: not a readable checkpoint (it holds pickled Python objects beyond tensors and plain "
+            "values; pinowave loads weights only and never runs code from a file)"
+        ) from None
+    except (OSError, RuntimeError, EOFError, ValueError, AttributeError) as error:
         reason = first_line(error)
         raise CheckpointError(f"{path}: not a readable checkpoint ({reason})") from None
     layout = checkpoint.get(DATA_LAYOUT_KEY) if isinstance(checkpoint, dict) else None

@@ -63,12 +63,13 @@ def reconstruct(
         ReconstructionError, StoreError, DataConfigError, CheckpointError, ModelLoadError:
             bad arguments or inputs, with a one-line message; nothing is written then.
     """
+    from pinowave.data.store import check_output_path
+
     out = Path(out)
     input_path = Path(input_path)
     if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
         raise ReconstructionError(f"--batch_size must be a positive integer, got {batch_size!r}")
-    if out.exists() and not overwrite:
-        raise ReconstructionError(f"{out}: already exists; pass --overwrite to replace it")
+    check_output_path(out, overwrite=overwrite)
     if input_path.exists() and out.exists() and out.resolve() == input_path.resolve():
         raise ReconstructionError(f"{out}: the output would overwrite the input")
     if out.suffix in {".csv", ".part"}:

@@ -1,0 +1,282 @@
+"""Fault injection, end to end (issue 12): every command run as a user runs it, in a fresh
+process, against bad paths, bad files, full disks, unreachable services and ``kill -9``.
+
+Each case asserts what the user sees and what is left on disk:
+
+* the exit status (2: the user's input or environment; 143 / -9: interrupted);
+* exactly one line on stderr naming the problem, and no traceback;
+* no file at the final path unless it is complete (an existing one untouched);
+* nothing lost and nothing done twice once the fault is gone (resumes are exact).
+
+Disk-full cases use a real small tmpfs where the machine lets us mount one (root on Linux),
+else an ``OSError(ENOSPC)`` injected at the h5py write layer (``tests/_fault_injection.py``).
+
+``pytest -m faults --fault-table PATH`` also writes the table of cases and what each gave.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import h5py
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from tests._training_fixtures import DT, tiny_config, trained_run, write_config, write_store  # noqa: F401
+from tests.test_generate import TINY
+from tests.test_import import BUOY_X, linear_elevation, write_csv
+
+pytestmark = pytest.mark.faults
+
+REPO = Path(__file__).resolve().parents[1]
+UNREACHABLE_S = 15.0  # the issue's bound for reporting an unreachable service
+
+
+@dataclass
+class Outcome:
+    """What one command run gave."""
+
+    code: int
+    stdout: str
+    stderr: str
+    seconds: float
+
+    @property
+    def lines(self) -> list[str]:
+        return [line for line in self.stderr.splitlines() if line.strip()]
+
+
+INJECTION = REPO / "tests" / "_fault_injection.py"
+ENV = {**os.environ, "PYTHONPATH": str(REPO), "PYTHONUNBUFFERED": "1"}
+
+
+class Runner:
+    """Runs ``pinowave ARGV`` as a process of its own: forked from one warm interpreter
+    (``_fault_injection.py serve``, a fraction of a second per run), or with ``fresh=True``
+    a new interpreter (10-15 s: imports torch, Lightning, MLflow), optionally with a fault."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        self.count = 0
+        self.server = subprocess.Popen(
+            [sys.executable, str(INJECTION), "serve"], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+            text=True, env=ENV, cwd=REPO,
+        )
+        assert json.loads(self.server.stdout.readline()) == {"ready": True}
+
+    def __call__(self, argv, *, inject=None, timeout: float = 300, cwd: Path | None = None, fresh: bool = False) -> Outcome:
+        argv = [str(a) for a in argv]
+        if fresh:
+            command = [sys.executable, str(INJECTION), *inject, "--", *argv] if inject else [
+                sys.executable, "-m", "pinowave.cli", *argv]
+            began = time.monotonic()
+            done = subprocess.run(command, capture_output=True, text=True, timeout=timeout, cwd=cwd or REPO, env=ENV)
+            return Outcome(done.returncode, done.stdout, done.stderr, time.monotonic() - began)
+        self.count += 1
+        out, err = self.folder / f"{self.count}.out", self.folder / f"{self.count}.err"
+        request = {"argv": argv, "inject": inject, "cwd": str(cwd or REPO), "stdout": str(out), "stderr": str(err),
+                   "timeout": timeout}
+        self.server.stdin.write(json.dumps(request) + "\n")
+        self.server.stdin.flush()
+        answer = json.loads(self.server.stdout.readline())
+        return Outcome(answer["code"], out.read_text(), err.read_text(), answer["seconds"])
+
+    def close(self) -> None:
+        self.server.stdin.close()
+        self.server.wait(timeout=30)
+
+
+@pytest.fixture(scope="session")
+def run(tmp_path_factory):
+    runner = Runner(tmp_path_factory.mktemp("fault_runs"))
+    yield runner
+    runner.close()
+
+
+def assert_one_line(outcome: Outcome, expected: str, code: int = 2) -> None:
+    assert "Traceback" not in outcome.stderr, outcome.stderr[-3000:]
+    assert outcome.code == code, (outcome.code, outcome.stderr[-2000:])
+    assert len(outcome.lines) == 1, outcome.stderr[-2000:]
+    assert expected in outcome.lines[0], outcome.lines[0]
+
+
+def digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+# ----------------------------------------------------------------------------- the world
+
+
+@dataclass
+class World:
+    """Inputs shared by all cases (made once per session)."""
+
+    root: Path
+    store: Path
+    model: Path
+    tracking_uri: str
+    design: Path
+    train_config: Path
+    record: Path
+    a_file: Path  # a plain file, to be used as a parent folder
+    bad_files: dict[str, Path] = field(default_factory=dict)
+
+
+@pytest.fixture(scope="session")
+def world(tmp_path_factory, trained_run) -> World:  # noqa: F811
+    root = tmp_path_factory.mktemp("faults")
+    store = write_store(root / "tiny.h5")
+    design = root / "design.yaml"
+    design.write_text(yaml.safe_dump(TINY))
+    train_config = write_config(root / "train.yaml", tiny_config(store, root / "fit", trainer={"max_epochs": 1}))
+    time_axis = np.arange(0, 120, DT)
+    record = write_csv(root / "buoys.csv", time_axis, linear_elevation(BUOY_X, time_axis))
+    a_file = root / "a_file"
+    a_file.write_text("a plain file, not a folder\n")
+    model = Path(trained_run.result.best_checkpoint)
+
+    class Payload:
+        def __reduce__(self):
+            return (os.system, (f"touch {root / 'payload_ran'}",))
+
+    bad = {
+        "missing": root / "missing.ckpt",
+        "garbage": root / "garbage.ckpt",
+        "truncated": root / "truncated.ckpt",
+        "pickle": root / "payload.ckpt",
+    }
+    bad["garbage"].write_text("not a checkpoint\n")
+    bad["truncated"].write_bytes(model.read_bytes()[:2000])
+    torch.save({"state_dict": Payload()}, bad["pickle"])
+    inputs = {
+        "not_hdf5": root / "not_hdf5.h5",
+        "no_buoys": write_store(root / "radar_only.h5", buoys=False),
+        "nan": write_store(root / "nan.h5", nan_in_measurements=True),
+        "wrong_grid": write_store(root / "wrong_grid.h5", nx=48),
+    }
+    inputs["not_hdf5"].write_text("plain text\n")
+    world = World(root, store, model, trained_run.tracking_uri, design, train_config, record, a_file, {**bad, **inputs})
+    yield world
+    assert not (root / "payload_ran").exists(), "a pickle payload in a checkpoint was executed"
+
+
+# ----------------------------------------------------------------------------- one-line cases
+
+# (id, arguments, expected text in the one stderr line). ``{x}`` fields are filled from the
+# world and the case's own folder ``{tmp}``; every case also checks that nothing was written
+# at the output path.
+ONE_LINE_CASES = [
+    # generate
+    ("generate/missing config", "generate --config {tmp}/none.yaml --out {tmp}/o.h5", "no such config file"),
+    ("generate/bad yaml", "generate --config {bad_yaml} --out {tmp}/o.h5", "bad.yaml"),
+    ("generate/unknown key", "generate --config {unknown_key} --out {tmp}/o.h5", "gridd"),
+    ("generate/bad value", "generate --config {bad_value} --out {tmp}/o.h5", "n_points"),
+    ("generate/out under a file", "generate --config {design} --out {a_file}/o.h5", "a_file"),
+    ("generate/out unwritable", "generate --config {design} --out /proc/pinowave/o.h5", "folder /proc is not writable"),
+    ("generate/out is a folder", "generate --config {design} --out {tmp} --overwrite", "is a folder"),
+    ("generate/out exists", "generate --config {design} --out {existing}", "--overwrite"),
+    ("generate/workers 0", "generate --config {design} --out {tmp}/o.h5 --workers 0", "--workers"),
+    ("generate/no cuda", "generate --config {design} --out {tmp}/o.h5 --device cuda:7", "cuda:7"),
+    # fit / test
+    ("fit/missing config", "fit --config {tmp}/none.yaml", "none.yaml"),
+    ("fit/unknown key", "fit --config {train_config} --model.nope 1", "nope"),
+    ("fit/missing data", "fit --config {train_config} --data.path {tmp}/absent.h5", "absent.h5"),
+    ("fit/data not hdf5", "fit --config {train_config} --data.path {not_hdf5}", "not_hdf5.h5"),
+    ("fit/data lacks field", "fit --config {train_config} --data.path {no_buoys}", "buoy_eta"),
+    ("fit/data with nan", "fit --config {train_config} --data.path {nan}", "NaN"),
+    ("fit/missing checkpoint", "fit --config {train_config} --ckpt_path {missing}", "no such checkpoint file"),
+    ("fit/garbage checkpoint", "fit --config {train_config} --ckpt_path {garbage}", "not a torch.save zip archive"),
+    ("fit/pickle checkpoint", "fit --config {train_config} --ckpt_path {pickle}", "never runs code"),
+    ("fit/root under a file", "fit --config {train_config} --trainer.default_root_dir {a_file}/runs", "a_file is a file"),
+    ("test/truncated checkpoint", "test --config {train_config} --ckpt_path {truncated}", "not a torch.save zip archive"),
+    ("test/wrong grid", "test --config {train_config} --data.path {wrong_grid} --ckpt_path {model}", "nx is 48"),
+    # reconstruct
+    ("reconstruct/missing model", "reconstruct --model {missing} --input {store} --out {tmp}/r.h5", "missing.ckpt"),
+    ("reconstruct/garbage model", "reconstruct --model {garbage} --input {store} --out {tmp}/r.h5", "garbage.ckpt"),
+    ("reconstruct/truncated model", "reconstruct --model {truncated} --input {store} --out {tmp}/r.h5", "truncated.ckpt"),
+    ("reconstruct/pickle model", "reconstruct --model {pickle} --input {store} --out {tmp}/r.h5", "never runs code"),
+    ("reconstruct/missing input", "reconstruct --model {model} --input {tmp}/absent.h5 --out {tmp}/r.h5", "absent.h5"),
+    ("reconstruct/input not hdf5", "reconstruct --model {model} --input {not_hdf5} --out {tmp}/r.h5", "not_hdf5.h5"),
+    ("reconstruct/input lacks field", "reconstruct --model {model} --input {no_buoys} --out {tmp}/r.h5", "buoy_eta"),
+    ("reconstruct/input with nan", "reconstruct --model {model} --input {nan} --out {tmp}/r.h5", "NaN"),
+    ("reconstruct/input of another grid", "reconstruct --model {model} --input {wrong_grid} --out {tmp}/r.h5", "48"),
+    ("reconstruct/out under a file", "reconstruct --model {model} --input {store} --out {a_file}/r.h5", "a_file"),
+    ("reconstruct/out unwritable", "reconstruct --model {model} --input {store} --out /proc/pinowave/r.h5", "folder /proc is not writable"),
+    ("reconstruct/out is a folder", "reconstruct --model {model} --input {store} --out {tmp} --overwrite", "is a folder"),
+    ("reconstruct/out exists", "reconstruct --model {model} --input {store} --out {existing}", "--overwrite"),
+    # forecast
+    ("forecast/missing model", "forecast --model {missing} --input {store} --out {tmp}/f.h5", "missing.ckpt"),
+    ("forecast/bad horizon", "forecast --model {model} --input {store} --out {tmp}/f.h5 --horizon -5", "--horizon"),
+    ("forecast/out under a file", "forecast --model {model} --input {store} --out {a_file}/f.h5", "a_file"),
+    ("forecast/out exists", "forecast --model {model} --input {store} --out {existing}", "--overwrite"),
+    # import
+    ("import/missing record", "import --input {tmp}/absent.csv --model {model} --out {tmp}/i.h5", "absent.csv"),
+    ("import/garbage record", "import --input {garbage_csv} --model {model} --out {tmp}/i.h5", "garbage.csv"),
+    ("import/unknown units", "import --input {record} --model {model} --out {tmp}/i.h5 --units furlong", "furlong"),
+    ("import/out under a file", "import --input {record} --model {model} --out {a_file}/i.h5", "a_file"),
+    ("import/out exists", "import --input {record} --model {model} --out {existing}", "--overwrite"),
+    # stream
+    ("stream/bad every", "stream --model {model} --input {record} --out {tmp}/s.h5 --buoy_x {buoy_x} --every 0.3", "--every"),
+    ("stream/out under a file", "stream --model {model} --input {record} --out {a_file}/s.h5 --buoy_x {buoy_x}", "a_file"),
+    ("stream/garbage model", "stream --model {garbage} --input {record} --out {tmp}/s.h5 --buoy_x {buoy_x}", "garbage.ckpt"),
+    # sweep
+    ("sweep/missing study", "sweep --config {tmp}/none.yaml --storage {tmp}/s.log", "none.yaml"),
+    ("sweep/storage under a file", "sweep --config {study} --storage {a_file}/s.log", "a_file"),
+    ("sweep/unknown storage scheme", "sweep --config {study} --storage nosuchdb://x", "nosuchdb"),
+    ("sweep-report/unknown study", "sweep-report tiny --storage {tmp}/empty.log --no-mlflow", "empty.log"),
+]
+
+
+def _fill(template: str, world: World, tmp: Path) -> list[str]:
+    values = {
+        "tmp": tmp, "design": world.design, "train_config": world.train_config, "store": world.store,
+        "model": world.model, "record": world.record, "a_file": world.a_file,
+        "buoy_x": ",".join(f"{x:g}" for x in BUOY_X), **world.bad_files,
+    }
+    if "{bad_yaml}" in template:
+        values["bad_yaml"] = tmp / "bad.yaml"
+        values["bad_yaml"].write_text("grid: [1, 2\n")
+    if "{unknown_key}" in template:
+        values["unknown_key"] = tmp / "unknown.yaml"
+        values["unknown_key"].write_text(yaml.safe_dump({**TINY, "gridd": 1}))
+    if "{bad_value}" in template:
+        values["bad_value"] = tmp / "bad_value.yaml"
+        values["bad_value"].write_text(yaml.safe_dump({**TINY, "grid": {**TINY["grid"], "n_points": "many"}}))
+    if "{existing}" in template:
+        values["existing"] = tmp / "existing.h5"
+        values["existing"].write_bytes(b"an older result the user keeps\n")
+    if "{garbage_csv}" in template:
+        values["garbage_csv"] = tmp / "garbage.csv"
+        values["garbage_csv"].write_text("this,is\nnot a,record,at all\n\x00\x01\n")
+    if "{study}" in template:
+        values["study"] = tmp / "study.yaml"
+        values["study"].write_text(yaml.safe_dump({
+            "study_name": "tiny", "base_config": str(world.train_config),
+            "search_space": {"model.width": [4]}, "sampler": {"name": "grid"},
+        }))
+    return [part.format(**values) for part in template.split()]
+
+
+@pytest.mark.parametrize(("case", "template", "expected"), ONE_LINE_CASES, ids=[c[0] for c in ONE_LINE_CASES])
+def test_bad_input_is_one_line_and_leaves_nothing(world, run, tmp_path, case, template, expected, fault_table):
+    argv = _fill(template, world, tmp_path)
+    before = {p: digest(p) for p in tmp_path.rglob("*") if p.is_file()}
+    with fault_table.case(case) as row:
+        row["outcome"] = outcome = run(argv)
+        assert_one_line(outcome, expected)
+        after = {p: digest(p) for p in tmp_path.rglob("*") if p.is_file()}
+        assert after == before, f"files appeared or changed: {sorted(set(after) ^ set(before))}"
