@@ -9,16 +9,18 @@ the real error surfaces in the same call). Used where the machine cannot mount a
 
 ``serve`` imports torch, Lightning, MLflow and pinowave once, then answers JSON requests on
 stdin (``{"argv": [...], "inject": [...] or null, "cwd": ..., "stdout": FILE, "stderr": FILE,
-"timeout": S}``) by forking a child per run: a fresh process whose file descriptors 1 and 2
+"timeout": S, "kill": {"when": GLOB, "after": S} or null}``) by forking a child per run: a fresh process whose file descriptors 1 and 2
 go to the files, that runs ``pinowave ARGV`` and exits with its status (a crash shows as a
 signal, a stray exception as its traceback and status 1, as in a real run). Each answer is
-one JSON line ``{"code": N, "seconds": S}`` (``code`` negative: killed by that signal). A
+one JSON line ``{"code": N, "seconds": S}`` (``code`` negative: killed by that signal;
+``kill`` sends SIGKILL ``after`` seconds once a file matching ``when`` exists). A
 fresh interpreter costs 10-15 s here, a fork a fraction of a second.
 """
 
 from __future__ import annotations
 
 import errno
+import glob
 import json
 import os
 import signal
@@ -46,7 +48,16 @@ def _install_enospc_after(allowed_writes: int) -> None:
             raise OSError(errno.ENOSPC, f"No space left on device (injected after {allowed_writes} writes)")
         return original(self, key, value)
 
+    def create_dataset(self, name, *args, **kwargs):  # writes its data at once when given
+        if kwargs.get("data") is not None or (len(args) > 1 and args[1] is not None):
+            count["writes"] += 1
+            if count["writes"] > allowed_writes:
+                raise OSError(errno.ENOSPC, f"No space left on device (injected after {allowed_writes} writes)")
+        return original_create(self, name, *args, **kwargs)
+
+    original_create = h5py.Group.create_dataset
     h5py.Dataset.__setitem__ = setitem
+    h5py.Group.create_dataset = create_dataset
 
 
 def _run(argv: list[str]) -> int:
@@ -100,8 +111,11 @@ def serve() -> None:
     import pinowave.training.reconstruct  # noqa: F401
     import pinowave.tuning.cli  # noqa: F401
 
-    answers = sys.stdout
-    sys.stdout = sys.stderr  # nothing but answers on the pipe
+    # answers go to the pipe on a descriptor of their own; fd 1 (sys.stdout, and what each
+    # child redirects to its file) points at stderr meanwhile, so nothing else reaches the pipe
+    sys.stdout.flush()
+    answers = os.fdopen(os.dup(1), "w")
+    os.dup2(2, 1)
     answers.write(json.dumps({"ready": True}) + "\n")
     answers.flush()
     for line in sys.stdin:
@@ -111,15 +125,19 @@ def serve() -> None:
         if pid == 0:
             _child(request)
         deadline = began + float(request.get("timeout", 300))
+        kill, kill_at = request.get("kill"), None
         while True:
             done, status = os.waitpid(pid, os.WNOHANG)
             if done:
                 break
-            if time.monotonic() > deadline:
+            now = time.monotonic()
+            if kill and kill_at is None and glob.glob(kill["when"]):
+                kill_at = now + float(kill["after"])
+            if now > deadline or (kill_at is not None and now >= kill_at):
                 os.kill(pid, signal.SIGKILL)
                 _, status = os.waitpid(pid, 0)
                 break
-            time.sleep(0.02)
+            time.sleep(0.01)
         code = os.waitstatus_to_exitcode(status)
         answers.write(json.dumps({"code": code, "seconds": time.monotonic() - began}) + "\n")
         answers.flush()

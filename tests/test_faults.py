@@ -78,7 +78,10 @@ class Runner:
         )
         assert json.loads(self.server.stdout.readline()) == {"ready": True}
 
-    def __call__(self, argv, *, inject=None, timeout: float = 300, cwd: Path | None = None, fresh: bool = False) -> Outcome:
+    def __call__(
+        self, argv, *, inject=None, timeout: float = 300, cwd: Path | None = None, fresh: bool = False,
+        kill: dict | None = None,
+    ) -> Outcome:
         argv = [str(a) for a in argv]
         if fresh:
             command = [sys.executable, str(INJECTION), *inject, "--", *argv] if inject else [
@@ -89,7 +92,7 @@ class Runner:
         self.count += 1
         out, err = self.folder / f"{self.count}.out", self.folder / f"{self.count}.err"
         request = {"argv": argv, "inject": inject, "cwd": str(cwd or REPO), "stdout": str(out), "stderr": str(err),
-                   "timeout": timeout}
+                   "timeout": timeout, "kill": kill}
         self.server.stdin.write(json.dumps(request) + "\n")
         self.server.stdin.flush()
         answer = json.loads(self.server.stdout.readline())
@@ -107,11 +110,17 @@ def run(tmp_path_factory):
     runner.close()
 
 
+PROGRESS_BAR = "\u2501"  # rich's bar: a progress bar's last frame may precede the error
+
+
 def assert_one_line(outcome: Outcome, expected: str, code: int = 2) -> None:
+    """Exit ``code``, no traceback, one line on stderr (besides a progress bar's last frame)
+    that contains ``expected``."""
     assert "Traceback" not in outcome.stderr, outcome.stderr[-3000:]
     assert outcome.code == code, (outcome.code, outcome.stderr[-2000:])
-    assert len(outcome.lines) == 1, outcome.stderr[-2000:]
-    assert expected in outcome.lines[0], outcome.lines[0]
+    lines = [line for line in outcome.lines if PROGRESS_BAR not in line]
+    assert len(lines) == 1 and outcome.lines[-1] == lines[0], outcome.stderr[-2000:]
+    assert expected in lines[0], lines[0]
 
 
 def digest(path: Path) -> str:
@@ -167,6 +176,7 @@ def world(tmp_path_factory, trained_run) -> World:  # noqa: F811
         "no_buoys": write_store(root / "radar_only.h5", buoys=False),
         "nan": write_store(root / "nan.h5", nan_in_measurements=True),
         "wrong_grid": write_store(root / "wrong_grid.h5", nx=48),
+        "with_future": write_store(root / "with_future.h5", future_steps=16),
     }
     inputs["not_hdf5"].write_text("plain text\n")
     world = World(root, store, model, trained_run.tracking_uri, design, train_config, record, a_file, {**bad, **inputs})
@@ -280,3 +290,248 @@ def test_bad_input_is_one_line_and_leaves_nothing(world, run, tmp_path, case, te
         assert_one_line(outcome, expected)
         after = {p: digest(p) for p in tmp_path.rglob("*") if p.is_file()}
         assert after == before, f"files appeared or changed: {sorted(set(after) ^ set(before))}"
+
+
+# ----------------------------------------------------------------------------- full disks
+
+
+def _generate(world: World, out: Path, *extra) -> list:
+    return ["generate", "--config", world.design, "--out", out, "--quiet", "--workers", 1, *extra]
+
+
+@pytest.fixture(scope="session")
+def reference_store(world, run) -> Path:
+    """The design generated without any fault: what every resumed run must equal."""
+    out = world.root / "reference.h5"
+    outcome = run(_generate(world, out))
+    assert outcome.code == 0, outcome.stderr
+    return out
+
+
+def _finished_samples(part: Path) -> int:
+    with h5py.File(part, "r") as file:
+        return int((file["_progress/status"][()] == 1).sum())
+
+
+def test_disk_full_during_generate_keeps_the_finished_samples_and_resumes_exactly(
+    world, run, reference_store, tmp_path, fault_table
+):
+    from tests.test_store import assert_same_h5_content
+
+    out = tmp_path / "o.h5"
+    with fault_table.case("generate/disk full mid-write (injected), then resumed") as row:
+        row["outcome"] = outcome = run(_generate(world, out), inject=["enospc-after", 40])
+        assert_one_line(outcome, "No space left on device")
+        assert "free space and rerun the same command to resume" in outcome.lines[-1]
+        assert not out.exists() and 0 < _finished_samples(Path(f"{out}.part")) < 8
+        resumed = run(_generate(world, out))
+        assert resumed.code == 0, resumed.stderr
+        assert not Path(f"{out}.part").exists()
+        assert_same_h5_content(reference_store, out)  # nothing lost, nothing done twice
+
+
+def test_disk_full_during_generate_overwrite_keeps_the_old_file(world, run, reference_store, tmp_path, fault_table):
+    out = tmp_path / "o.h5"
+    out.write_bytes(reference_store.read_bytes())
+    old = digest(out)
+    with fault_table.case("generate --overwrite/disk full mid-write (injected)") as row:
+        row["outcome"] = outcome = run(_generate(world, out, "--overwrite"), inject=["enospc-after", 40])
+        assert_one_line(outcome, "No space left on device")
+        assert digest(out) == old
+
+
+def _tmpfs(folder: Path, size_bytes: int) -> bool:
+    """Mount a tmpfs of ``size_bytes`` at ``folder``; False where the machine does not allow it."""
+    folder.mkdir(parents=True, exist_ok=True)
+    if not sys.platform.startswith("linux"):
+        return False
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size_bytes}", "tmpfs", str(folder)],
+                          capture_output=True, text=True)
+    return done.returncode == 0
+
+
+@contextlib.contextmanager
+def small_disk(folder: Path, size_bytes: int):
+    if not _tmpfs(folder, size_bytes):
+        pytest.skip("cannot mount a tmpfs here (needs root on Linux); the injected cases cover the write path")
+    try:
+        yield folder
+    finally:
+        subprocess.run(["umount", "-l", str(folder)], capture_output=True)
+
+
+def test_a_too_small_real_disk_is_refused_before_any_work(world, run, reference_store, tmp_path, fault_table):
+    size = reference_store.stat().st_size
+    with fault_table.case("generate/real tmpfs smaller than the output") as row, small_disk(tmp_path / "disk", size // 2) as disk:
+        row["outcome"] = outcome = run(_generate(world, disk / "o.h5"))
+        assert_one_line(outcome, "free")
+        assert list(disk.iterdir()) == []
+    with fault_table.case("generate --overwrite/real tmpfs too small for a second copy") as row, small_disk(
+        tmp_path / "disk2", size + size // 2
+    ) as disk:
+        out = disk / "o.h5"
+        out.write_bytes(reference_store.read_bytes())
+        row["outcome"] = outcome = run(_generate(world, out, "--overwrite"))
+        assert_one_line(outcome, "free")
+        assert digest(out) == digest(reference_store) and sorted(p.name for p in disk.iterdir()) == ["o.h5"]
+
+
+@pytest.mark.parametrize(
+    ("case", "template", "writes", "leaves_part"),
+    [
+        ("reconstruct", "reconstruct --model {model} --input {store} --out {out}", 3, False),
+        ("forecast", "forecast --model {model} --input {store} --out {out} --horizon 4", 3, False),
+        ("import", "import --model {model} --input {record} --buoy_x {buoy_x} --out {out}", 15, True),
+    ],
+)
+def test_disk_full_while_writing_leaves_no_output(world, run, tmp_path, fault_table, case, template, writes, leaves_part):
+    out = tmp_path / "out.h5"
+    argv = _fill(template.replace("{out}", str(out)), world, tmp_path)
+    with fault_table.case(f"{case}/disk full while writing (injected)") as row:
+        row["outcome"] = outcome = run(argv, inject=["enospc-after", writes])
+        assert_one_line(outcome, "No space left on device")
+        assert not out.exists()
+        part = Path(f"{out}.part")
+        assert part.exists() == leaves_part, "a .part is kept exactly where rerunning resumes it"
+        if leaves_part:  # import: the rerun resumes and gives the file of an undisturbed run
+            from tests.test_store import assert_same_h5_content
+
+            assert run(argv).code == 0
+            clean = tmp_path / "clean.h5"
+            assert run(_fill(template.replace("{out}", str(clean)), world, tmp_path)).code == 0
+            assert_same_h5_content(clean, out)
+
+
+STREAM = "stream --model {model} --input {record} --buoy_x {buoy_x} --horizon 4 --every 2 --out {out}"
+
+
+@pytest.fixture(scope="session")
+def reference_stream(world, run) -> Path:
+    out = world.root / "reference_stream.h5"
+    outcome = run(_fill(STREAM.replace("{out}", str(out)), world, world.root))
+    assert outcome.code == 0, outcome.stderr
+    return out
+
+
+def _same_stream(a: Path, b: Path) -> None:
+    from pinowave.prediction.stream import read_stream
+
+    first, second = read_stream(a), read_stream(b)
+    np.testing.assert_array_equal(first["window_end"], second["window_end"])
+    np.testing.assert_array_equal(first["status"], second["status"])
+    np.testing.assert_allclose(first["point_eta"], second["point_eta"], rtol=1e-5, atol=1e-6)
+
+
+def test_disk_full_during_a_stream_keeps_the_finished_updates_and_resumes(world, run, reference_stream, tmp_path, fault_table):
+    out = tmp_path / "s.h5"
+    argv = _fill(STREAM.replace("{out}", str(out)), world, tmp_path)
+    with fault_table.case("stream/disk full at an update (injected), then resumed") as row:
+        row["outcome"] = outcome = run(argv, inject=["enospc-after", 100])
+        assert_one_line(outcome, "No space left on device")
+        assert "finished updates are kept" in outcome.lines[-1]
+        resumed = run(argv)
+        assert resumed.code == 0 and "resumed at update" in resumed.stdout, resumed.stderr
+        _same_stream(reference_stream, out)
+
+
+# ----------------------------------------------------------------------------- services
+
+
+@pytest.fixture(scope="session")
+def silent_port():
+    """A port that accepts connections and never answers (a hung server or a firewall)."""
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(64)
+    yield server.getsockname()[1]
+    server.close()
+
+
+@pytest.fixture(scope="session")
+def closed_port():
+    """A port nobody listens on (connection refused)."""
+    probe = socket.socket()
+    probe.bind(("127.0.0.1", 0))
+    port = probe.getsockname()[1]
+    probe.close()
+    return port
+
+
+SERVICE_CASES = [
+    ("fit/tracking server silent", "fit --config {train_config} --mlflow.enabled true --mlflow.tracking_uri {silent}", "no MLflow server answers"),
+    ("fit/tracking server refuses", "fit --config {train_config} --mlflow.enabled true --mlflow.tracking_uri {closed}", "no MLflow server answers"),
+    ("test/tracking server silent", "test --config {train_config} --ckpt_path {model} --mlflow.enabled true --mlflow.tracking_uri {silent}", "no MLflow server answers"),
+    ("reconstruct/model on a silent server", "reconstruct --model runs:/0123456789abcdef/model --tracking_uri {silent} --input {store} --out {tmp}/r.h5", "no MLflow server answers"),
+    ("forecast/tracking server silent", "forecast --model {model} --input {with_future} --out {tmp}/f.h5 --tracking_uri {silent} --experiment e --score true", "no MLflow server answers"),
+    ("stream/tracking server silent", f"{STREAM.replace('{out}', '{tmp}/s.h5')} --tracking_uri {{silent}} --experiment e", "no MLflow server answers"),
+    ("sweep/PostgreSQL silent", "sweep --config {study} --storage postgresql://u:p@127.0.0.1:{silent_port}/db", "storage"),
+    ("sweep/PostgreSQL refuses", "sweep --config {study} --storage postgresql://u:p@127.0.0.1:{closed_port}/db", "storage"),
+]
+
+
+@pytest.mark.parametrize(("case", "template", "expected"), SERVICE_CASES, ids=[c[0] for c in SERVICE_CASES])
+def test_an_unreachable_service_is_one_line_within_seconds(
+    world, run, tmp_path, silent_port, closed_port, fault_table, case, template, expected
+):
+    template = template.replace("{silent}", f"http://127.0.0.1:{silent_port}").replace(
+        "{closed}", f"http://127.0.0.1:{closed_port}"
+    ).replace("{silent_port}", str(silent_port)).replace("{closed_port}", str(closed_port))
+    argv = _fill(template, world, tmp_path)
+    before = {p for p in tmp_path.rglob("*")}
+    with fault_table.case(case) as row:
+        row["outcome"] = outcome = run(argv, timeout=120)
+        assert_one_line(outcome, expected)
+        assert outcome.seconds <= UNREACHABLE_S, f"took {outcome.seconds:.1f} s"
+        assert {p for p in tmp_path.rglob("*")} == before
+        assert not list((world.root / "fit").glob("checkpoints/*/*.ckpt")) or case.startswith("test")
+
+
+# ----------------------------------------------------------------------------- kill -9
+
+
+@pytest.mark.parametrize("point", range(2))
+def test_generate_killed_at_a_random_point_resumes_to_the_same_file(world, run, reference_store, tmp_path, fault_table, point):
+    from tests.test_store import assert_same_h5_content
+
+    delay = random.Random().uniform(0.0, 1.5)
+    out = tmp_path / "o.h5"
+    with fault_table.case(f"generate/kill -9 {delay:.2f} s into the run, then resumed") as row:
+        outcome = run(_generate(world, out), kill={"when": f"{out}.part", "after": delay})
+        row["outcome"] = outcome
+        if outcome.code == 0:  # finished before the kill: nothing to resume, still the same file
+            assert_same_h5_content(reference_store, out)
+            return
+        assert outcome.code == -signal.SIGKILL and not out.exists(), (delay, outcome.stderr)
+        resumed = run(_generate(world, out))
+        assert resumed.code == 0 and "Traceback" not in resumed.stderr, (delay, resumed.stderr)
+        assert_same_h5_content(reference_store, out)
+
+
+def _history(checkpoint: Path) -> list[float]:
+    state = torch.load(checkpoint, weights_only=True)
+    rows = next(v for k, v in state["callbacks"].items() if k.startswith("FitHistory"))["rows"]
+    return [loss for row in rows for loss in (row["train/loss"], row["val/loss"])]
+
+
+def test_fit_killed_at_a_random_point_resumes_to_the_uninterrupted_run(world, run, tmp_path, fault_table):
+    epochs = 6
+    whole_root, split_root = tmp_path / "whole", tmp_path / "split"
+
+    def fit(root: Path, **kwargs) -> Outcome:
+        return run(["fit", "--config", world.train_config, "--trainer.max_epochs", epochs,
+                    "--trainer.default_root_dir", root, *kwargs.pop("extra", [])], **kwargs)
+
+    assert fit(whole_root).code == 0
+    (whole,) = whole_root.glob("checkpoints/*/last.ckpt")
+    delay = random.Random().uniform(0.0, 1.0)
+    with fault_table.case(f"fit/kill -9 {delay:.2f} s after the first checkpoint, then resumed") as row:
+        row["outcome"] = outcome = fit(split_root, kill={"when": f"{split_root}/checkpoints/*/last.ckpt", "after": delay})
+        (last,) = split_root.glob("checkpoints/*/last.ckpt")
+        if outcome.code == 0:
+            pytest.skip(f"the fit finished within {delay:.2f} s of its first checkpoint")
+        assert outcome.code == -signal.SIGKILL
+        killed_at = len(_history(last)) // 2  # last.ckpt survives whole (written by rename)
+        resumed = fit(split_root, extra=["--ckpt_path", last])
+        assert resumed.code == 0, resumed.stderr
+        assert 1 <= killed_at < epochs
+        assert _history(last) == pytest.approx(_history(whole), rel=1e-6), f"killed after epoch {killed_at}"

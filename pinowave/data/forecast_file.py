@@ -46,6 +46,7 @@ from pinowave.data.store import (
     _io_reason,
     _megabytes,
     check_output_path,
+    write_failure,
 )
 
 __all__ = ["FORECAST_FORMAT_VERSION", "FORECAST_FIELDS", "read_forecast_file", "write_forecast_file"]
@@ -111,9 +112,7 @@ def write_forecast_file(
                     raise OSError(f"field {name!r} differs when read back")
     except OSError as error:
         part.unlink(missing_ok=True)
-        free = _free_bytes(path.parent)
-        space = f"; {path.parent} has {_megabytes(free)} free" if free >= 0 else ""
-        raise StoreError(f"{path}: writing the forecast failed ({_io_reason(error)}){space}; nothing was written") from None
+        raise write_failure(path, "writing the forecast", error, "nothing was written") from None
     except BaseException:
         part.unlink(missing_ok=True)
         raise

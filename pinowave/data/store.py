@@ -949,6 +949,15 @@ def _io_reason(error: BaseException) -> str:
     return first_line(error)
 
 
+def write_failure(path: Path, action: str, error: BaseException, then: str) -> StoreError:
+    """The one-line error of a failed write: what failed and why, the free space left in the
+    file's folder (a full disk is the usual cause), and what happens now (``then``)."""
+    path = Path(path)
+    free = _free_bytes(path.parent)
+    space = f"; {path.parent} has {_megabytes(free)} free" if free >= 0 else ""
+    return StoreError(f"{path}: {action} failed ({_io_reason(error)}){space}; {then}")
+
+
 def _flatten(value: Any, prefix: str = "") -> dict[str, Any]:
     if isinstance(value, dict):
         flat: dict[str, Any] = {}
@@ -1061,6 +1070,8 @@ class WaveStoreWriter:
             settings instead of refusing it (one with the same settings is resumed: its
             samples are those a new run computes, so rerunning a failed ``--overwrite``
             command resumes it).
+        resumable: Whether a failed write may be resumed by rerunning the command (the
+            message says so); ``False`` for writers that delete their partial file on error.
 
     Raises:
         StoreError: If ``PATH`` exists and ``overwrite`` is false, if the layout is
@@ -1068,11 +1079,14 @@ class WaveStoreWriter:
             or generator config (naming the first difference) or cannot be read.
     """
 
-    def __init__(self, path: str | os.PathLike[str], layout: StoreLayout, *, overwrite: bool = False) -> None:
+    def __init__(
+        self, path: str | os.PathLike[str], layout: StoreLayout, *, overwrite: bool = False, resumable: bool = True
+    ) -> None:
         self.path = Path(path)
         self.part_path = self.path.with_name(self.path.name + PART_SUFFIX)
         self.layout = layout
         self.overwrite = overwrite
+        self.resumable = resumable
         self.resumed = False
         self._file: h5py.File | None = None
         self._progress: _Progress | None = None
@@ -1170,12 +1184,12 @@ class WaveStoreWriter:
             )
 
     def _io_error(self, error: BaseException, action: str) -> StoreError:
-        free = _free_bytes(self.part_path.parent)
-        space = f"; {self.part_path.parent} has {_megabytes(free)} free" if free >= 0 else ""
-        return StoreError(
-            f"{self.part_path}: {action} failed ({_io_reason(error)}){space}; "
+        then = (
             "the finished samples are kept: free space and rerun the same command to resume"
+            if self.resumable
+            else f"nothing was written at {self.path}"
         )
+        return write_failure(self.part_path, action, error, then)
 
     def _reopen_and_verify(self) -> np.ndarray:
         """Close, reopen and re-read every written sample against its checksum.

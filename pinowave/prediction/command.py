@@ -129,6 +129,10 @@ def forecast(
     check_output_path(out_path, overwrite=overwrite)
     if input_path.exists() and out_path.exists() and out_path.resolve() == input_path.resolve():
         raise ForecastError(f"{out_path}: the output would overwrite the input")
+    if experiment is not None:  # the scores are logged at the end: a dead server is found first
+        from pinowave.tracking.settings import check_tracking_server, resolve_tracking_uri
+
+        check_tracking_server(resolve_tracking_uri(tracking_uri))
     reconstructor, data, source = load_model_and_data(model, input_path, tracking_uri, batch_size=batch_size, split=split)
     samples = data.dataset("predict").indices
     if len(samples) == 0:

@@ -272,8 +272,12 @@ def stream(
         if experiment is not None:
             run_id = _start_run(tracking_uri, experiment, settings)
         _create(part, settings, static, growing, record.start, run_id)
+    try:
+        tracker = _Tracker(tracking_uri, run_id) if run_id else None
+    except BaseException:
+        part.unlink(missing_ok=True)  # the stream file at out_path stays as it was
+        raise
     file = _publish(part, out_path)
-    tracker = _Tracker(tracking_uri, run_id) if run_id else None
     target = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     reconstructor = reconstructor.to(target).eval()
     summary = StreamSummary(path=out_path, updates=done, resumed_at=done, run_id=run_id)
@@ -293,7 +297,15 @@ def stream(
                     record, begin, end, t_stride, reconstructor, target, x, t, sensor_x, layout, horizon,
                     state, order, energy_fraction, propagation, points, n_buoys, lead, lead_bin, bin_edges, fields,
                 )
-                _append(file, row, growing)
+                try:
+                    _append(file, row, growing)
+                except OSError as error:  # a full disk, typically: the finished updates stay readable
+                    from pinowave.data.store import write_failure
+
+                    raise write_failure(
+                        out_path, f"writing update {update}", error,
+                        f"the {update} finished updates are kept: free space and rerun the same command to resume",
+                    ) from None
                 timing += (row["reconstruction_s"], row["propagation_s"])
                 walked += row["status"] != _STATUS_SKIPPED
                 summary.updates = update + 1
@@ -301,8 +313,15 @@ def stream(
                     tracker.update(update, row)
                 running = running + row["skill_sums"].sum(axis=0)
                 bar.advance(row, float(pooled_ssp(running)))
-    finally:
-        file.close()
+    except BaseException as error:
+        if tracker is not None:
+            tracker.stop(error)
+        try:
+            file.close()
+        except OSError:
+            pass  # a full disk fails the close too; the error being raised is the one to report
+        raise
+    file.close()
     if walked:
         summary.reconstruction_s, summary.propagation_s = timing / walked
         summary.latency_s = float(timing.sum() / walked)
@@ -564,11 +583,22 @@ class _Tracker:
     def __init__(self, tracking_uri: str | None, run_id: str) -> None:
         from mlflow import MlflowClient
 
-        from pinowave.tracking.settings import resolve_tracking_uri
+        from pinowave.tracking.settings import check_tracking_server, resolve_tracking_uri
 
-        self._client = MlflowClient(resolve_tracking_uri(tracking_uri))
+        uri = resolve_tracking_uri(tracking_uri)
+        check_tracking_server(uri)  # a resumed stream's server may be gone: seconds, not minutes
+        self._client = MlflowClient(uri)
         self._run_id = run_id
         self._client.update_run(run_id, status="RUNNING")
+
+    def stop(self, error: BaseException) -> None:
+        """Close the run of a stream that stopped early: KILLED when interrupted, else FAILED
+        (a rerun resumes the stream and sets it RUNNING again)."""
+        status = "KILLED" if isinstance(error, KeyboardInterrupt) else "FAILED"
+        try:
+            self._client.set_terminated(self._run_id, status=status)
+        except Exception:  # noqa: BLE001 - the error being raised is the one to report
+            pass
 
     def update(self, update: int, row: dict) -> None:
         from mlflow.entities import Metric

@@ -191,7 +191,7 @@ def _write_output(
     # A reconstruction is written in one go, so a stale <out>.part (a killed run) is never
     # resumed; an existing <out> was checked before.
     out.with_name(out.name + ".part").unlink(missing_ok=True)
-    with WaveStoreWriter(out, layout, overwrite=True) as writer:
+    with WaveStoreWriter(out, layout, overwrite=True, resumable=False) as writer:
         try:
             writer.write(np.arange(len(samples)), **fields)
             write_table({"sample": samples, "reconstruction_time_s": times}, times_part)
