@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import importlib
 import sys
+import warnings
 from collections.abc import Sequence
 
 # subcommand -> (module, function taking argv, one-line help)
@@ -54,6 +55,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if command not in SUBCOMMANDS:
         print(f"pinowave: unknown command {command!r}\n\n{_usage()}", file=sys.stderr)
         return 2
+    # Lightning's pytree helper trips torch's own deprecation on every fit and test: a line
+    # the user can do nothing about, printed before every result and every error message.
+    warnings.filterwarnings("ignore", message=r".*isinstance\(treespec, LeafSpec\)", category=FutureWarning)
     module_name, function_name, _ = SUBCOMMANDS[command]
     function = getattr(importlib.import_module(module_name), function_name)
     # LightningCLI reads the subcommand itself; the other commands get their own options only.

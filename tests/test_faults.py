@@ -514,7 +514,7 @@ def _history(checkpoint: Path) -> list[float]:
 
 
 def test_fit_killed_at_a_random_point_resumes_to_the_uninterrupted_run(world, run, tmp_path, fault_table):
-    epochs = 6
+    epochs = 16  # tiny epochs take about 0.2 s: the kill lands well before the end
     whole_root, split_root = tmp_path / "whole", tmp_path / "split"
 
     def fit(root: Path, **kwargs) -> Outcome:
@@ -527,11 +527,47 @@ def test_fit_killed_at_a_random_point_resumes_to_the_uninterrupted_run(world, ru
     with fault_table.case(f"fit/kill -9 {delay:.2f} s after the first checkpoint, then resumed") as row:
         row["outcome"] = outcome = fit(split_root, kill={"when": f"{split_root}/checkpoints/*/last.ckpt", "after": delay})
         (last,) = split_root.glob("checkpoints/*/last.ckpt")
-        if outcome.code == 0:
-            pytest.skip(f"the fit finished within {delay:.2f} s of its first checkpoint")
-        assert outcome.code == -signal.SIGKILL
+        assert outcome.code == -signal.SIGKILL, f"the fit ended (exit {outcome.code}) before the kill at {delay:.2f} s"
         killed_at = len(_history(last)) // 2  # last.ckpt survives whole (written by rename)
         resumed = fit(split_root, extra=["--ckpt_path", last])
         assert resumed.code == 0, resumed.stderr
         assert 1 <= killed_at < epochs
         assert _history(last) == pytest.approx(_history(whole), rel=1e-6), f"killed after epoch {killed_at}"
+
+
+def test_sweep_killed_at_a_random_point_never_reruns_a_complete_trial(world, run, tmp_path, fault_table):
+    import optuna
+    from mlflow.tracking import MlflowClient
+    from optuna.trial import TrialState
+
+    from pinowave.tuning.liveness import RETRY_OF_ATTR
+    from pinowave.tuning.storage import open_storage
+    from pinowave.tuning.study import final_trials
+
+    tracking = f"sqlite:///{tmp_path / 'mlflow.db'}"
+    config = tiny_config(world.store, tmp_path, tracking_uri=tracking, trainer={"max_epochs": 1})
+    write_config(tmp_path / "train.yaml", config)
+    study = tmp_path / "study.yaml"
+    study.write_text(yaml.safe_dump({
+        "study_name": "tiny", "base_config": "train.yaml", "search_space": {"model.width": [4, 5, 6, 7]},
+        "sampler": {"name": "grid"}, "paper_case": "A", "resilience": {"heartbeat_interval": 1, "grace_period": 30},
+    }))
+    argv = ["sweep", "--config", study, "--storage", "studies.log"]
+    delay = random.Random().uniform(0.0, 3.0)
+    with fault_table.case(f"sweep/kill -9 {delay:.2f} s after the first trial's checkpoint, then resumed") as row:
+        row["outcome"] = outcome = run(argv, cwd=tmp_path, kill={"when": f"{tmp_path}/checkpoints/*/*.ckpt", "after": delay})
+        storage = open_storage(str(tmp_path / "studies.log"))
+        before = optuna.load_study(study_name="tiny", storage=storage).trials
+        complete_before = {t.number for t in before if t.state == TrialState.COMPLETE}
+        resumed = run(argv, cwd=tmp_path)
+        assert resumed.code == 0, resumed.stderr
+        trials = optuna.load_study(study_name="tiny", storage=open_storage(str(tmp_path / "studies.log"))).trials
+        done = sorted(t.params["model.width"] for t in final_trials(trials))
+        assert done == [4, 5, 6, 7] and all(t.state == TrialState.COMPLETE for t in final_trials(trials))
+        # a trial that was COMPLETE before the kill is never trained again
+        retried = {int(t.user_attrs[RETRY_OF_ATTR]) for t in trials if RETRY_OF_ATTR in t.user_attrs}
+        assert not (retried & complete_before), (outcome.code, retried, complete_before)
+        assert len(trials) - len(before) <= 4 - len(complete_before) + len(retried)
+        client = MlflowClient(tracking)
+        runs = client.search_runs([e.experiment_id for e in client.search_experiments()])
+        assert all(r.info.status != "RUNNING" for r in runs), [(r.info.run_name, r.info.status) for r in runs]

@@ -590,7 +590,7 @@ def test_an_io_error_while_writing_is_one_line_and_keeps_the_finished_samples(tm
     message = str(caught.value)
     assert "\n" not in message
     assert "data.h5.part: writing samples [2, 3]" in message and "No space left on device" in message
-    assert "MB free" in message and "rerun the same command to resume" in message
+    assert " free; " in message and "rerun the same command to resume" in message
     assert not path.exists()
     monkeypatch.setattr(h5py.Dataset, "__setitem__", real_setitem)
     with WaveStoreWriter(path, layout) as writer:
@@ -612,6 +612,6 @@ def test_too_little_free_space_is_refused_before_any_work(tmp_path, monkeypatch)
 
     layout = _layout()
     monkeypatch.setattr(store_module, "_free_bytes", lambda folder: 1000)
-    with pytest.raises(StoreError, match=r"needs about \d+ MB more on disk, .* has 0 MB free"):
+    with pytest.raises(StoreError, match=r"needs about [\d.]+ [kMG]?B more on disk, .* has 1000 B free"):
         WaveStoreWriter(tmp_path / "data.h5", layout).open()
     assert not (tmp_path / "data.h5.part").exists()

@@ -44,7 +44,7 @@ from pinowave.data.store import (
     _free_bytes,
     _fsync,
     _io_reason,
-    _megabytes,
+    _disk_size,
     check_output_path,
     write_failure,
 )
@@ -97,7 +97,7 @@ def write_forecast_file(
     needed = sum(array.nbytes for array in values.values()) + 2**20
     free = _free_bytes(path.parent)
     if 0 <= free < needed:
-        raise StoreError(f"{path}: needs about {_megabytes(needed)} on disk, {path.parent} has {_megabytes(free)} free")
+        raise StoreError(f"{path}: needs about {_disk_size(needed)} on disk, {path.parent} has {_disk_size(free)} free")
     checksums = {name: zlib.crc32(array.tobytes()) for name, array in values.items()}
     try:
         with h5py.File(part, "w") as file:

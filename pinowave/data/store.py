@@ -940,8 +940,13 @@ def _free_bytes(folder: Path) -> int:
         return -1
 
 
-def _megabytes(n_bytes: float) -> str:
-    return f"{n_bytes / 2**20:.0f} MB"
+def _disk_size(n_bytes: float) -> str:
+    """A byte count as people read it on a disk: 512 B, 88 kB, 17 MB, 4.2 GB (binary units)."""
+    for unit, scale in (("GB", 2**30), ("MB", 2**20), ("kB", 2**10)):
+        if n_bytes >= scale:
+            value = n_bytes / scale
+            return f"{value:.1f} {unit}" if value < 10 else f"{value:.0f} {unit}"
+    return f"{n_bytes:.0f} B"
 
 
 def _io_reason(error: BaseException) -> str:
@@ -954,7 +959,7 @@ def write_failure(path: Path, action: str, error: BaseException, then: str) -> S
     file's folder (a full disk is the usual cause), and what happens now (``then``)."""
     path = Path(path)
     free = _free_bytes(path.parent)
-    space = f"; {path.parent} has {_megabytes(free)} free" if free >= 0 else ""
+    space = f"; {path.parent} has {_disk_size(free)} free" if free >= 0 else ""
     return StoreError(f"{path}: {action} failed ({_io_reason(error)}){space}; {then}")
 
 
@@ -1179,8 +1184,8 @@ class WaveStoreWriter:
         free = _free_bytes(self.part_path.parent)
         if free >= 0 and needed > free:
             raise StoreError(
-                f"{self.path}: needs about {_megabytes(needed)} more on disk, "
-                f"{self.part_path.parent} has {_megabytes(free)} free"
+                f"{self.path}: needs about {_disk_size(needed)} more on disk, "
+                f"{self.part_path.parent} has {_disk_size(free)} free"
             )
 
     def _io_error(self, error: BaseException, action: str) -> StoreError:
@@ -1420,7 +1425,7 @@ class WaveStoreWriter:
         lost = self._reopen_and_verify()
         if lost.size:
             free = _free_bytes(self.part_path.parent)
-            space = f" ({self.part_path.parent} has {_megabytes(free)} free)" if free >= 0 else ""
+            space = f" ({self.part_path.parent} has {_disk_size(free)} free)" if free >= 0 else ""
             raise StoreError(
                 f"{self.part_path}: {lost.size} samples did not reach the disk{space} (first: {int(lost[0])}); "
                 f"{self.path} is untouched: free space and rerun the same command to resume"
@@ -1444,7 +1449,7 @@ class WaveStoreWriter:
         if 0 <= free < compact_layout.data_bytes():
             raise StoreError(
                 f"{self.path}: leaving out the {dropped.size} dropped samples needs about "
-                f"{_megabytes(compact_layout.data_bytes())} on disk, {self.part_path.parent} has {_megabytes(free)} "
+                f"{_disk_size(compact_layout.data_bytes())} on disk, {self.part_path.parent} has {_disk_size(free)} "
                 f"free; the finished samples are in {self.part_path}"
             )
         try:

@@ -21,6 +21,7 @@ linked from the data module and cannot be set by hand.
 
 from __future__ import annotations
 
+import logging
 import os
 import sys
 from argparse import ArgumentError
@@ -59,6 +60,17 @@ LINKED_MODEL_ARGUMENTS = ("n_sensors", "nx", "nt", "dx", "dt", "depth")
 TRACKED_SUBCOMMANDS = ("fit", "validate", "test")
 
 _JSONARGPARSE_VERSION = tuple(int(part) for part in jsonargparse.__version__.split(".")[:2])
+
+
+class _NoAdvert(logging.Filter):
+    """Drops Lightning's "Tip: try installing litlogger" line, printed by every Trainer
+    that has no LitLogger: pinowave tracks in MLflow, and the line is noise on stderr."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return "litlogger" not in record.getMessage()
+
+
+logging.getLogger("lightning.pytorch.utilities.rank_zero").addFilter(_NoAdvert())
 
 
 @dataclass
