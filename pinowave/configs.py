@@ -24,6 +24,8 @@ import os
 from pathlib import Path
 from typing import Literal
 
+from pinowave.errors import PinowaveError
+
 __all__ = ["CONFIG_FOLDERS", "ConfigNotFound", "packaged_configs", "resolve_config", "resolve_relative"]
 
 Kind = Literal["training", "generation", "sweep"]
@@ -37,7 +39,7 @@ CONFIG_FOLDERS: dict[str, Path] = {
 """Where the packaged configs of each kind live."""
 
 
-class ConfigNotFound(ValueError):
+class ConfigNotFound(PinowaveError):
     """A ``--config`` (or a path inside a config) that is neither a file nor a packaged name
     (one line naming what was looked for)."""
 

@@ -1,14 +1,26 @@
-"""One-line messages for pinowave's errors.
+"""pinowave's error family and its one-line messages.
 
-Every command reports bad input as one line (``pinowave: error: ...``), while the libraries
-below it (HDF5, MLflow, torch, jsonargparse) often raise messages that span several lines.
-These two helpers are the only place that shortens them. The module imports nothing of
-pinowave, so every layer may use it.
+Every command reports bad input as one line (``pinowave: error: ...``, exit status 2). All
+such errors derive from :class:`PinowaveError`, so a command catches that one class; a
+subclass exists only where some caller tells it apart (e.g. the sweep fails a trial on a
+config error but stops the study on unreadable data). The libraries below pinowave (HDF5,
+MLflow, torch, jsonargparse) often raise messages that span several lines; the two helpers
+here are the only place that shortens them. The module imports nothing of pinowave, so
+every layer may use it.
 """
 
 from __future__ import annotations
 
-__all__ = ["first_line", "one_line"]
+__all__ = ["PinowaveError", "first_line", "one_line"]
+
+
+class PinowaveError(ValueError):
+    """Bad input or environment: a file, key, field or service the user can fix.
+
+    The message is one line naming it (expected vs got where that applies); the commands
+    print it as ``pinowave[ COMMAND]: error: <message>`` and exit with status 2. Anything
+    else that escapes a command is a bug and keeps its traceback.
+    """
 
 
 def first_line(message: BaseException | str, fallback: str | None = None) -> str:

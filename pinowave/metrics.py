@@ -19,12 +19,13 @@ import torch
 from torch import Tensor
 from torchmetrics import Metric
 
+from pinowave.errors import PinowaveError
 from pinowave.physics.regions import central_slices
 
 __all__ = ["SSP", "MetricInputError", "ssp"]
 
 
-class MetricInputError(ValueError):
+class MetricInputError(PinowaveError):
     """Raised when a metric receives fields of the wrong shape or kind."""
 
 

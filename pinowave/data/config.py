@@ -26,6 +26,7 @@ from typing import Any
 import torch
 import yaml
 
+from pinowave.errors import PinowaveError
 from pinowave.physics.constants import PhysicsInputError
 from pinowave.physics.hosm import TRUNCATIONS
 from pinowave.sensors import buoy_indices, snapshot_stride
@@ -44,7 +45,7 @@ is already a rogue wave); the radar model needs the antenna above the surface.""
 DTYPES: tuple[str, ...] = ("float32", "float64")
 
 
-class ConfigError(ValueError):
+class ConfigError(PinowaveError):
     """Invalid generation config: one line naming the source, the key and the value."""
 
 

@@ -52,6 +52,7 @@ from lightning.pytorch.utilities.rank_zero import rank_zero_info, rank_zero_only
 from torch.utils.data import DataLoader, Dataset
 
 from pinowave.data.store import CASE_FIELDS, StoreError, WaveStore
+from pinowave.errors import PinowaveError
 
 __all__ = ["DataConfigError", "WaveDataModule", "WaveSamples"]
 
@@ -62,7 +63,7 @@ PredictSplit = Literal["train", "val", "test", "all"]
 _GENERATION_WAIT_S = 6 * 3600.0
 
 
-class DataConfigError(ValueError):
+class DataConfigError(PinowaveError):
     """A DataModule setting that does not fit the file (one line naming file, setting, values)."""
 
 

@@ -44,18 +44,17 @@ from typing import TextIO
 import numpy as np
 import torch
 
+from pinowave.configs import CONFIG_FOLDERS, ConfigNotFound, resolve_config
 from pinowave.data.config import ConfigError, GenerationConfig
 from pinowave.data.store import (
     SPLIT_CODES,
     Grid,
     RadarSettings,
     SampleMetadata,
-    StoreError,
     StoreLayout,
     WaveStoreWriter,
 )
-from pinowave.configs import CONFIG_FOLDERS, ConfigNotFound, resolve_config
-from pinowave.physics.constants import PhysicsInputError
+from pinowave.errors import PinowaveError
 from pinowave.physics.dispersion import angular_frequency
 from pinowave.physics.hosm import SpectralFilter, simulate, wave_energy
 from pinowave.physics.spectral import spectral_derivative
@@ -827,7 +826,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             workers=args.workers,
             threads=args.threads,
         )
-    except (ConfigError, StoreError, PhysicsInputError) as error:
+    except PinowaveError as error:
         print(f"pinowave generate: error: {error}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as interruption:

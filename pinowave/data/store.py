@@ -44,7 +44,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from pinowave.errors import first_line
+from pinowave.errors import PinowaveError, first_line
 
 SCHEMA_VERSION: int = 2
 """Value of the root attribute ``pinowave_schema`` this module writes."""
@@ -148,7 +148,7 @@ _DIMENSION_SIZE_NAMES = {
 }
 
 
-class StoreError(ValueError):
+class StoreError(PinowaveError):
     """A wave store file is missing, malformed, inconsistent or used wrongly.
 
     The message is one line that names the file and the field or attribute at fault.

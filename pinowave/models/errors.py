@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from numbers import Integral
 
+from pinowave.errors import PinowaveError
 
-class PINOError(ValueError):
+
+class PINOError(PinowaveError):
     """A model was configured or called with values it cannot work with.
 
     The message is one line naming the parameter, what was expected and what was given.

@@ -33,17 +33,17 @@ def run_command(
 
     Returns:
         0, or 2 after printing ``pinowave: error: <one line>`` for a bad option or input
-        (the classes of :func:`pinowave.training.errors.user_errors`).
+        (any :class:`pinowave.errors.PinowaveError`).
     """
     from argparse import ArgumentError
 
-    from pinowave.training.errors import one_line, user_errors
+    from pinowave.errors import PinowaveError, one_line
 
     try:
         args = _parser(function, prog, description, skip).parse_args(list(sys.argv[1:] if argv is None else argv))
         options = {key: value for key, value in vars(args).items() if key != "config"}
         result = function(**options)
-    except (ArgumentError, *user_errors()) as error:
+    except (ArgumentError, PinowaveError) as error:
         print(f"pinowave: error: {one_line(error)}", file=sys.stderr)
         return 2
     except SystemExit as exit_:  # --help, --print_config

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from pinowave.errors import first_line
+from pinowave.errors import PinowaveError, first_line
 
 __all__ = ["MODEL_ARTIFACT_PATH", "ModelLoadError", "link_metrics_to_model", "load_logged_model", "log_model"]
 
@@ -36,7 +36,7 @@ _LOADER_MODULE = "pinowave.tracking.pyfunc"
 _DATA_FOLDER = "pinowave"
 
 
-class ModelLoadError(RuntimeError):
+class ModelLoadError(PinowaveError):
     """An MLflow model URI that cannot be resolved or is not a pinowave model (one-line message)."""
 
 

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from pinowave.errors import first_line
+from pinowave.errors import PinowaveError, first_line
 
 __all__ = ["MODEL_FORMAT", "CONFIG_FILE", "WEIGHTS_FILE", "PinowavePyfunc", "load_model_folder", "write_model_folder"]
 
@@ -32,7 +32,7 @@ WEIGHTS_FILE = "weights.pt"
 CONFIG_FILE = "config.json"
 
 
-class ModelFolderError(ValueError):
+class ModelFolderError(PinowaveError):
     """A model data folder that is not a readable pinowave model (one line naming the file)."""
 
 

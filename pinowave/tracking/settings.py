@@ -17,6 +17,8 @@ import urllib.error
 import urllib.request
 from dataclasses import dataclass, field
 
+from pinowave.errors import PinowaveError
+
 __all__ = [
     "DEFAULT_TRACKING_URI",
     "EXPERIMENT_KIND_TAG",
@@ -132,7 +134,7 @@ def run_page_url(tracking_uri: str, experiment_id: str, run_id: str) -> str:
     return f"{base}/#/experiments/{experiment_id}/runs/{run_id}?workflowType=machine_learning"
 
 
-class TrackingUnavailable(RuntimeError):
+class TrackingUnavailable(PinowaveError):
     """The tracking server does not answer (one line naming the URI and the reason)."""
 
 

@@ -42,13 +42,14 @@ from lightning.pytorch.utilities.rank_zero import rank_zero_only
 
 from pinowave.configs import ConfigNotFound, resolve_config, resolve_relative
 from pinowave.data.datamodule import WaveDataModule
+from pinowave.errors import PinowaveError, one_line
 from pinowave.tracking.callback import DatasetInput, TestArtifacts
 from pinowave.tracking.models import link_metrics_to_model, log_model
 from pinowave.tracking.run import existing_run, start_run
 from pinowave.tracking.settings import MlflowSettings, resolve_tracking_uri
 from pinowave.tracking.summary import print_summary
 from pinowave.training.callbacks import BEST_EPOCH_KEY, BEST_PREFIX, EPOCHS_RUN_KEY, FitHistory, RandomStates
-from pinowave.training.errors import TrainingConfigError, one_line, user_errors
+from pinowave.training.errors import TrainingConfigError
 from pinowave.training.module import DATA_LAYOUT_KEY, PINOModule, load_checkpoint, read_checkpoint
 
 __all__ = ["FitResult", "PinowaveCLI", "main"]
@@ -528,7 +529,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ArgumentError as error:
         print(f"pinowave: error: {one_line(error)}", file=sys.stderr)
         return 2
-    except user_errors() as error:
+    except PinowaveError as error:
         print(f"pinowave: error: {one_line(error)}", file=sys.stderr)
         return 2
     except SystemExit as exit_:  # --help, --print_config

@@ -15,6 +15,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from pinowave.errors import PinowaveError
 from pinowave.physics.constants import GRAVITY
 from pinowave.physics.regions import central_slices
 from pinowave.physics.residuals import fsbc_residuals, linear_potential
@@ -31,7 +32,7 @@ LOSS_TERMS: tuple[str, ...] = (
 """Keys of the dict returned by :class:`PINOLoss`."""
 
 
-class LossInputError(ValueError):
+class LossInputError(PinowaveError):
     """Raised when the loss receives inputs of the wrong shape, kind or range."""
 
 

@@ -29,7 +29,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from pinowave.training.errors import ReconstructionError, one_line, user_errors
+from pinowave.errors import PinowaveError, one_line
+from pinowave.training.errors import ReconstructionError
 
 __all__ = ["load_model_and_data", "load_reconstructor", "main", "reconstruct"]
 
@@ -237,7 +238,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             tracking_uri=args.tracking_uri,
             overwrite=args.overwrite,
         )
-    except user_errors() as error:
+    except PinowaveError as error:
         print(f"pinowave: error: {one_line(error)}", file=sys.stderr)
         return 2
     except SystemExit as exit_:  # --help

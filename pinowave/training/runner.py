@@ -65,7 +65,7 @@ def fit_from_config(
     Raises:
         TrainingConfigError: An invalid config file, key, value or override (one line).
         StoreError, DataConfigError, PINOError, ...: Bad data or model settings, as the CLI
-            reports them (:func:`pinowave.training.errors.user_errors`).
+            reports them (every :class:`pinowave.errors.PinowaveError`).
     """
     tags = dict(mlflow_tags or {})
     if mlflow_parent_run_id:

@@ -7,8 +7,10 @@ and what was expected; the command line prints that line and exits with status 2
 
 from __future__ import annotations
 
+from pinowave.errors import PinowaveError
 
-class TuningError(Exception):
+
+class TuningError(PinowaveError):
     """Base class of the user-facing errors of ``pinowave sweep`` and ``pinowave sweep-report``."""
 
 
