@@ -3,7 +3,7 @@
 ``pinowave sweep --config sweeps/buoy_paper.yaml [--workers N] [--n-trials K] [--timeout S]
 [--storage URL] [--study-name NAME] [--retry-failed]`` checks the study file, creates or joins the
 study and runs trials until the study is done: in this process (one worker) or in ``N`` worker
-processes (``python -m pinowave.tuning.worker``, same options). Rerunning the same command
+processes (``python -m pinowave.tuning.cli``, same options). Rerunning the same command
 resumes an interrupted study; the same command in another shell or on another machine (with a
 shared ``--storage`` and MLflow tracking URI) adds workers to it.
 
@@ -188,8 +188,8 @@ def sweep_main(argv: Sequence[str] | None = None) -> int:
 
 
 def worker_main(argv: Sequence[str] | None = None) -> int:
-    """``python -m pinowave.tuning.worker ...``: one worker process of ``--workers N``."""
-    args = _parse(_sweep_parser("pinowave.tuning.worker", launcher=False), argv)
+    """``python -m pinowave.tuning.cli ...``: one worker process of ``--workers N``."""
+    args = _parse(_sweep_parser("pinowave sweep worker", launcher=False), argv)
     if isinstance(args, int):
         return args
     _configure_logging()
@@ -236,7 +236,7 @@ def _work(session: Session) -> int:
 
 def _launch_workers(args: argparse.Namespace, session: Session) -> int:
     """Start ``args.workers`` worker processes on the study and wait for them."""
-    command = [sys.executable, "-m", "pinowave.tuning.worker", "--config", str(args.config)]
+    command = [sys.executable, "-m", "pinowave.tuning.cli", "--config", str(args.config)]
     command += ["--storage", session.storage_url, "--study-name", session.spec.study_name]
     if args.n_trials is not None:
         command += ["--n-trials", str(args.n_trials)]
@@ -458,3 +458,9 @@ class _interrupt_on_sigterm:
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         raise KeyboardInterrupt
+
+
+if __name__ == "__main__":
+    # The worker processes of --workers N. Their entry point lives here, not in worker.py, so
+    # that worker.py (the trial loop) never imports the command line that imports it.
+    sys.exit(worker_main())

@@ -10,15 +10,14 @@ one study. Each worker, until the budget or ``--timeout`` is spent:
 4. if nothing can be claimed while others still run trials, waits and looks again, so that it
    can rerun a trial whose worker dies; it stops when no trial runs and none can be claimed.
 
-``python -m pinowave.tuning.worker`` is the entry point of the processes that ``--workers``
-starts; it takes the same options as ``pinowave sweep`` (see :mod:`pinowave.tuning.cli`).
+The processes that ``--workers`` starts run ``python -m pinowave.tuning.cli`` (the same options
+as ``pinowave sweep``), which calls :func:`run_worker`.
 """
 
 from __future__ import annotations
 
 import logging
 import signal
-import sys
 import threading
 import time
 import traceback
@@ -229,8 +228,3 @@ def _signals_ignored(restore: dict[int, Any]) -> Iterator[None]:
         for signum, handler in restore.items():
             signal.signal(signum, handler if handler is not None else signal.SIG_DFL)
 
-
-if __name__ == "__main__":
-    from pinowave.tuning.cli import worker_main
-
-    sys.exit(worker_main())
