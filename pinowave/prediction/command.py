@@ -40,7 +40,7 @@ import torch
 from pinowave.prediction.errors import ForecastError
 from pinowave.prediction.forecast import Forecast, forecast_fields, masked_ssp, propagate, state_index
 
-__all__ = ["ForecastSummary", "forecast", "main"]
+__all__ = ["ForecastSummary", "forecast", "main", "point_indices", "propagation_settings", "requested_state_index"]
 
 Split = Literal["all", "train", "val", "test"]
 
@@ -138,13 +138,13 @@ def forecast(
     if len(samples) == 0:
         raise ForecastError(f"{input_path}: split {split!r} holds no samples")
     x, t = data.x, data.t
-    points = _point_indices(at, x, input_path)
-    state = _state_index(state_time, t, input_path)
+    points = point_indices(at, x, input_path)
+    state = requested_state_index(state_time, t, input_path)
     sensor_x = (float(x[data.sensor_index].min()), float(x[data.sensor_index].max()))
     if data.case == "radar":  # the radar image covers the whole grid
         sensor_x = (float(x[0]), float(x[-1]))
     truth = _future_truth(data, samples, t, horizon, input_path) if score else None
-    propagation = _propagation_settings(reconstructor, data.dx, data.dt, max_wavenumber, time_step)
+    propagation = propagation_settings(reconstructor, data.dx, data.dt, max_wavenumber, time_step)
     target = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     reconstructor = reconstructor.to(target).eval()
 
@@ -230,7 +230,7 @@ def _check_settings(horizon, order, batch_size, energy_fraction, score, experime
         raise ForecastError("--experiment logs the forecast scores: pass --score true with it")
 
 
-def _propagation_settings(reconstructor, dx: float, dt: float, max_wavenumber, time_step) -> dict[str, float | None]:
+def propagation_settings(reconstructor, dx: float, dt: float, max_wavenumber, time_step) -> dict[str, float | None]:
     """The propagation's wavenumber cutoff and step (see ``forecast``) on the model's grid of
     spacing ``dx`` [m] and step ``dt`` [s]: None means all modes or the solver's default step."""
     network = reconstructor.network
@@ -244,7 +244,7 @@ def _propagation_settings(reconstructor, dx: float, dt: float, max_wavenumber, t
     }
 
 
-def _point_indices(at: Union[list[float], str, None], x: np.ndarray, where: Path) -> np.ndarray:
+def point_indices(at: Union[list[float], str, None], x: np.ndarray, where: Path) -> np.ndarray:
     """Grid indices of the ``--at`` positions (nearest point); an error for one off the grid."""
     if at is None:
         return np.zeros(0, dtype=np.int64)
@@ -263,7 +263,9 @@ def _point_indices(at: Union[list[float], str, None], x: np.ndarray, where: Path
     return np.rint((positions - x[0]) / dx).astype(np.int64)
 
 
-def _state_index(state_time: float | None, t: np.ndarray, where: Path) -> int:
+def requested_state_index(state_time: float | None, t: np.ndarray, where: Path) -> int:
+    """Index into ``t`` [s] of the ``--state_time`` the propagation starts from; None: the
+    default of :func:`pinowave.prediction.forecast.state_index`. An error for a time off the grid."""
     if state_time is None:
         return state_index(t.size)
     index = int(np.rint((state_time - t[0]) / (t[1] - t[0])))

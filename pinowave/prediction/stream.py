@@ -186,7 +186,7 @@ def stream(
         A :class:`StreamSummary`.
     """
     from pinowave.data.store import check_output_path
-    from pinowave.prediction.command import _point_indices, _propagation_settings, _state_index
+    from pinowave.prediction.command import point_indices, propagation_settings, requested_state_index
     from pinowave.prediction.importing import prepare_record
 
     out_path = Path(out)
@@ -220,17 +220,17 @@ def stream(
             f"{input}: the record from {start:g} s to {record.time[last_end]:g} s is shorter than one window "
             f"({span * record.dt:g} s)"
         )
-    state = _state_index(state_time, t, Path(input))
+    state = requested_state_index(state_time, t, Path(input))
     buoys_on_model = setup.buoy_index // int(layout.get("x_stride", 1))
     sensor_x = (float(x[buoys_on_model[0]]), float(x[buoys_on_model[-1]]))
-    extra = _point_indices(at, x, Path(input))
+    extra = point_indices(at, x, Path(input))
     points = np.concatenate([buoys_on_model, extra]).astype(np.int64)
     n_lead = math.ceil(horizon / dt - 1e-9)
     lead = dt * np.arange(1, n_lead + 1)
     bin_edges = np.arange(0.0, horizon + skill_bin, skill_bin)
     bin_edges[-1] = max(bin_edges[-1], horizon)
     lead_bin = np.clip(np.searchsorted(bin_edges, lead, side="left") - 1, 0, bin_edges.size - 2)
-    propagation = _propagation_settings(reconstructor, dx, dt, max_wavenumber, time_step)
+    propagation = propagation_settings(reconstructor, dx, dt, max_wavenumber, time_step)
 
     settings = {
         "model": str(Path(model).resolve()) if Path(model).is_file() else model, "input": str(Path(input).resolve()),
