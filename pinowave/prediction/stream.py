@@ -52,7 +52,7 @@ import time as clock
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Optional, Union
+from typing import TYPE_CHECKING, Optional, Union
 
 import h5py
 import numpy as np
@@ -60,6 +60,9 @@ import torch
 
 from pinowave.prediction.errors import ForecastError
 from pinowave.prediction.forecast import forecast_fields
+
+if TYPE_CHECKING:
+    from pinowave.data.records import BuoyRecord
 
 __all__ = ["StreamSummary", "main", "pooled_ssp", "read_stream", "stream"]
 
@@ -280,6 +283,12 @@ def stream(
     file = _publish(part, out_path)
     target = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     reconstructor = reconstructor.to(target).eval()
+    walk = _Walk(
+        record=record, t_stride=t_stride, reconstructor=reconstructor, device=target, x=x, t=t, sensor_x=sensor_x,
+        depth=float(layout["depth"]), horizon=horizon, state=state, order=order, energy_fraction=energy_fraction,
+        propagation=propagation, points=points, n_buoys=n_buoys, lead=lead, lead_bin=lead_bin, bin_edges=bin_edges,
+        fields=fields,
+    )
     summary = StreamSummary(path=out_path, updates=done, resumed_at=done, run_id=run_id)
     timing = np.zeros(2)
     walked = 0
@@ -293,10 +302,7 @@ def stream(
                 if realtime_factor > 0:  # wait until "now" has come at the requested pace
                     due = (record.time[end] - record.time[int(window_starts[done]) + span - 1]) / realtime_factor
                     clock.sleep(max(0.0, due - (clock.perf_counter() - began)))
-                row = _update(
-                    record, begin, end, t_stride, reconstructor, target, x, t, sensor_x, layout, horizon,
-                    state, order, energy_fraction, propagation, points, n_buoys, lead, lead_bin, bin_edges, fields,
-                )
+                row = walk.update(begin, end)
                 try:
                     _append(file, row, growing)
                 except OSError as error:  # a full disk, typically: the finished updates stay readable
@@ -351,69 +357,94 @@ def _check_settings(horizon, every, order, skill_bin, realtime_factor, energy_fr
         raise ForecastError(f"--stop must be after --start ({start:g} s), got {stop!r}")
 
 
-def _update(record, begin, end, t_stride, reconstructor, target, x, t, sensor_x, layout, horizon, state,
-            order, energy_fraction, propagation, points, n_buoys, lead, lead_bin, bin_edges, fields) -> dict:
-    """One update: reconstruct the window [begin, end], forecast, score against the record."""
-    n_lead = lead.size
-    future = end + t_stride * np.arange(1, n_lead + 1)
-    in_record = future < record.time.size
-    measured = np.full((n_buoys, n_lead), np.nan)
-    take = future[in_record]
-    measured[:, in_record] = np.where(record.valid[:, take], record.eta[:, take], np.nan)
-    row = {
-        "window_end": float(record.time[end]),
-        "status": _STATUS_SKIPPED,
-        "point_eta": np.full((points.size, n_lead), np.nan, np.float32),
-        "point_zone": np.zeros((points.size, n_lead), np.int8),
-        "buoy_measured": measured.astype(np.float32),
-        "ssp": math.nan,
-        "skill_sums": np.zeros((bin_edges.size - 1, 4)),
-        "zone_x_low": np.full(n_lead, np.nan),
-        "zone_x_high": np.full(n_lead, np.nan),
-        "reconstruction_s": 0.0,
-        "propagation_s": 0.0,
-    }
-    if fields:
-        row["eta"] = np.full((x.size, n_lead), np.nan, np.float32)
-    if not any(first <= begin and end < stop for first, stop in record.segments):
-        return row  # the window spans a gap longer than max_gap
-    window = record.eta[:, begin : end + 1 : t_stride]
-    started = clock.perf_counter()
-    with torch.no_grad():
-        eta, phis = reconstructor.fields(torch.from_numpy(window[None].astype(np.float32)).to(target))
-        eta, phis = eta.double().cpu(), phis.double().cpu()
-    reconstructed = clock.perf_counter()
-    result = forecast_fields(
-        eta, phis, x=x, t=t, sensor_x=sensor_x, depth=float(layout["depth"]), horizon=horizon, state=state,
-        order=order, energy_fraction=energy_fraction, **propagation,
-    )
-    row["reconstruction_s"] = reconstructed - started
-    row["propagation_s"] = clock.perf_counter() - reconstructed
-    if bool(result.diverged[0]):
-        row["status"] = _STATUS_DIVERGED
+@dataclass(frozen=True)
+class _Walk:
+    """What every update of one stream shares: the record, the network, the model's grid
+    (``x`` [m], ``t`` [s]), the propagation settings and where the skill is scored."""
+
+    record: "BuoyRecord"
+    t_stride: int
+    reconstructor: torch.nn.Module
+    device: torch.device
+    x: np.ndarray
+    t: np.ndarray
+    sensor_x: tuple[float, float]
+    depth: float
+    horizon: float
+    state: int
+    order: int
+    energy_fraction: float
+    propagation: dict
+    points: np.ndarray  # grid indices of the forecast series, the buoys first
+    n_buoys: int
+    lead: np.ndarray
+    lead_bin: np.ndarray
+    bin_edges: np.ndarray
+    fields: bool
+
+    def update(self, begin: int, end: int) -> dict:
+        """One update: reconstruct the window of record samples [begin, end], forecast, score
+        against the record; a row of the growing datasets."""
+        n_lead = self.lead.size
+        future = end + self.t_stride * np.arange(1, n_lead + 1)
+        in_record = future < self.record.time.size
+        measured = np.full((self.n_buoys, n_lead), np.nan)
+        take = future[in_record]
+        measured[:, in_record] = np.where(self.record.valid[:, take], self.record.eta[:, take], np.nan)
+        row = {
+            "window_end": float(self.record.time[end]),
+            "status": _STATUS_SKIPPED,
+            "point_eta": np.full((self.points.size, n_lead), np.nan, np.float32),
+            "point_zone": np.zeros((self.points.size, n_lead), np.int8),
+            "buoy_measured": measured.astype(np.float32),
+            "ssp": math.nan,
+            "skill_sums": np.zeros((self.bin_edges.size - 1, 4)),
+            "zone_x_low": np.full(n_lead, np.nan),
+            "zone_x_high": np.full(n_lead, np.nan),
+            "reconstruction_s": 0.0,
+            "propagation_s": 0.0,
+        }
+        if self.fields:
+            row["eta"] = np.full((self.x.size, n_lead), np.nan, np.float32)
+        if not any(first <= begin and end < stop for first, stop in self.record.segments):
+            return row  # the window spans a gap longer than max_gap
+        window = self.record.eta[:, begin : end + 1 : self.t_stride]
+        started = clock.perf_counter()
+        with torch.no_grad():
+            eta, phis = self.reconstructor.fields(torch.from_numpy(window[None].astype(np.float32)).to(self.device))
+            eta, phis = eta.double().cpu(), phis.double().cpu()
+        reconstructed = clock.perf_counter()
+        result = forecast_fields(
+            eta, phis, x=self.x, t=self.t, sensor_x=self.sensor_x, depth=self.depth, horizon=self.horizon,
+            state=self.state, order=self.order, energy_fraction=self.energy_fraction, **self.propagation,
+        )
+        row["reconstruction_s"] = reconstructed - started
+        row["propagation_s"] = clock.perf_counter() - reconstructed
+        if bool(result.diverged[0]):
+            row["status"] = _STATUS_DIVERGED
+            return row
+        predicted = result.eta[0, :, :n_lead]
+        zone = result.zone[0, :, :n_lead]
+        row.update(
+            status=_STATUS_DONE,
+            point_eta=predicted[self.points].astype(np.float32),
+            point_zone=zone[self.points].astype(np.int8),
+            zone_x_low=result.zone_x_low[0, :n_lead],
+            zone_x_high=result.zone_x_high[0, :n_lead],
+        )
+        if self.fields:
+            row["eta"] = predicted.astype(np.float32)
+        forecast_at_buoys = predicted[self.points[: self.n_buoys]]
+        scored = zone[self.points[: self.n_buoys]] & np.isfinite(measured)
+        sums = np.zeros((self.bin_edges.size - 1, 4))
+        for column, values in enumerate(
+            ((forecast_at_buoys - measured) ** 2, forecast_at_buoys**2, np.nan_to_num(measured) ** 2, np.ones_like(measured))
+        ):
+            weighted = np.where(scored, values, 0.0).sum(axis=0)  # per lead
+            sums[:, column] = np.bincount(self.lead_bin, weights=weighted, minlength=self.bin_edges.size - 1)
+        row["skill_sums"] = sums
+        row["ssp"] = float(pooled_ssp(sums.sum(axis=0)))
         return row
-    predicted = result.eta[0, :, :n_lead]
-    zone = result.zone[0, :, :n_lead]
-    row.update(
-        status=_STATUS_DONE,
-        point_eta=predicted[points].astype(np.float32),
-        point_zone=zone[points].astype(np.int8),
-        zone_x_low=result.zone_x_low[0, :n_lead],
-        zone_x_high=result.zone_x_high[0, :n_lead],
-    )
-    if fields:
-        row["eta"] = predicted.astype(np.float32)
-    forecast_at_buoys = predicted[points[:n_buoys]]
-    scored = zone[points[:n_buoys]] & np.isfinite(measured)
-    sums = np.zeros((bin_edges.size - 1, 4))
-    for column, values in enumerate(
-        ((forecast_at_buoys - measured) ** 2, forecast_at_buoys**2, np.nan_to_num(measured) ** 2, np.ones_like(measured))
-    ):
-        weighted = np.where(scored, values, 0.0).sum(axis=0)  # per lead
-        sums[:, column] = np.bincount(lead_bin, weights=weighted, minlength=bin_edges.size - 1)
-    row["skill_sums"] = sums
-    row["ssp"] = float(pooled_ssp(sums.sum(axis=0)))
-    return row
 
 
 # ----------------------------------------------------------------------------- the file
