@@ -254,3 +254,18 @@ def test_the_data_file_is_a_dataset_input_of_the_run(run, trained_run):
     assert dataset.name == "tiny.h5" and dataset.digest == file_digest(trained_run.store)
     assert str(Path(trained_run.store).resolve()) in dataset.source
     assert tags["pinowave.case"] == "buoy" and tags["pinowave.split_sizes"].endswith("test")
+
+
+def test_a_sqlite_store_keeps_its_artifacts_beside_it_whatever_the_working_folder(tmp_path, monkeypatch):
+    store_folder, elsewhere = tmp_path / "store", tmp_path / "elsewhere"
+    store_folder.mkdir()
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)
+    uri = f"sqlite:///{store_folder / 'mlflow.db'}"
+    data = write_store(tmp_path / "tiny.h5")
+    result = fit_from_config(tiny_config(data, tmp_path, tracking_uri=uri, trainer={"max_epochs": 1}))
+    client = MlflowClient(uri)
+    run = client.get_run(result.mlflow_run_id)
+    assert run.info.artifact_uri.startswith((store_folder / "mlruns" / "tests").as_uri())
+    assert any((store_folder / "mlruns" / "tests").rglob("config.yaml"))
+    assert not (elsewhere / "mlruns").exists()

@@ -13,6 +13,7 @@ from mlflow.entities import Param
 from pinowave.tracking.logger import EpochMLFlowLogger, flatten_config
 from pinowave.tracking.settings import (
     MlflowSettings,
+    artifact_location,
     check_tracking_server,
     model_training_experiment,
     resolve_tracking_uri,
@@ -53,10 +54,12 @@ def start_run(
     """
     check_tracking_server(resolve_tracking_uri(settings.tracking_uri))
     all_tags = {str(k): str(v) for k, v in {**settings.tags, **(tags or {})}.items()}
+    uri = resolve_tracking_uri(settings.tracking_uri)
     logger = EpochMLFlowLogger(
         experiment_name=settings.experiment_name,
         run_name=settings.run_name,
-        tracking_uri=resolve_tracking_uri(settings.tracking_uri),
+        tracking_uri=uri,
+        artifact_location=artifact_location(uri, settings.experiment_name),
         tags=all_tags or None,
         run_id=resume_run_id,
     )

@@ -13,9 +13,11 @@ MLflow stores the run artifacts of that store under ``./mlruns/<experiment id>/`
 from __future__ import annotations
 
 import os
+import re
 import urllib.error
 import urllib.request
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from pinowave.errors import PinowaveError
 
@@ -27,7 +29,9 @@ __all__ = [
     "TRACKING_URI_ENV",
     "MlflowSettings",
     "TrackingUnavailable",
+    "artifact_location",
     "check_tracking_server",
+    "create_experiment",
     "model_training_experiment",
     "resolve_tracking_uri",
     "run_page_url",
@@ -95,6 +99,26 @@ def resolve_tracking_uri(configured: str | None = None) -> str:
     return os.environ.get(TRACKING_URI_ENV) or DEFAULT_TRACKING_URI
 
 
+def artifact_location(tracking_uri: str, experiment_name: str) -> str | None:
+    """Where a new experiment of ``tracking_uri`` keeps its artifacts.
+
+    For a SQLite store, ``mlruns/<experiment>`` beside the database file: MLflow's default is
+    ``./mlruns`` of whatever folder the first run happened to start in, which scatters one
+    store's artifacts over the working folders of its commands. ``None`` (the server's or
+    MLflow's own choice) for every other store.
+    """
+    if not tracking_uri.startswith("sqlite:///"):
+        return None
+    database = Path(tracking_uri[len("sqlite:///") :])
+    folder = re.sub(r"[^A-Za-z0-9._-]+", "_", experiment_name).strip("_") or "experiment"
+    return (database.resolve().parent / "mlruns" / folder).as_uri()
+
+
+def create_experiment(client, name: str) -> str:
+    """Create experiment ``name`` with its artifacts where :func:`artifact_location` says."""
+    return client.create_experiment(name, artifact_location=artifact_location(client.tracking_uri, name))
+
+
 def model_training_experiment(client, name: str) -> str:
     """The id of experiment ``name`` (created if missing), tagged for MLflow's model-training view.
 
@@ -106,7 +130,7 @@ def model_training_experiment(client, name: str) -> str:
         name: The experiment name.
     """
     found = client.get_experiment_by_name(name)
-    experiment_id = found.experiment_id if found else client.create_experiment(name)
+    experiment_id = found.experiment_id if found else create_experiment(client, name)
     if found is None or EXPERIMENT_KIND_TAG not in found.tags:
         client.set_experiment_tag(experiment_id, EXPERIMENT_KIND_TAG, MODEL_TRAINING_KIND)
     return experiment_id

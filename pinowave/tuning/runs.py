@@ -32,6 +32,7 @@ from optuna.trial import FrozenTrial, TrialState
 from pinowave.errors import first_line
 from pinowave.tracking.logger import flatten_config
 from pinowave.tracking.models import MODEL_ARTIFACT_PATH
+from pinowave.tracking.settings import create_experiment
 from pinowave.tuning.errors import TuningError
 from pinowave.tuning.liveness import FAILURE_KIND_ATTR, FAILURE_REASON_ATTR
 from pinowave.tuning.report import N_WEIGHTS
@@ -78,7 +79,7 @@ class StudyRuns:
             if experiment is not None:
                 return experiment.experiment_id
             try:
-                return self.client.create_experiment(self.experiment_name)
+                return create_experiment(self.client, self.experiment_name)
             except MlflowException:
                 experiment = self.client.get_experiment_by_name(self.experiment_name)
                 if experiment is None:
