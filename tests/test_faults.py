@@ -327,6 +327,7 @@ def test_disk_full_during_generate_keeps_the_finished_samples_and_resumes_exactl
         assert resumed.code == 0, resumed.stderr
         assert not Path(f"{out}.part").exists()
         assert_same_h5_content(reference_store, out)  # nothing lost, nothing done twice
+        assert digest(out) == digest(reference_store)  # byte for byte
 
 
 def test_disk_full_during_generate_overwrite_keeps_the_old_file(world, run, reference_store, tmp_path, fault_table):
@@ -503,6 +504,8 @@ def test_generate_killed_at_a_random_point_resumes_to_the_same_file(world, run, 
         assert outcome.code == -signal.SIGKILL and not out.exists(), (delay, outcome.stderr)
         resumed = run(_generate(world, out))
         assert resumed.code == 0 and "Traceback" not in resumed.stderr, (delay, resumed.stderr)
+        # every dataset, dtype, shape and attribute equal. Not byte for byte: the chunks and
+        # metadata of a run that stopped mid-batch land elsewhere in the file (docs/faults.md)
         assert_same_h5_content(reference_store, out)
 
 
