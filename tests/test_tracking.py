@@ -115,7 +115,7 @@ def test_logged_model_loads_with_mlflow_and_matches_the_best_checkpoint(run, tra
     assert metadata["data"] == layout == data.layout()
     assert metadata["model"]["layers"] == 1
     eta, phis = module.fields(measurements)
-    torch.testing.assert_close(phis, checkpointed.reconstructor.surface_potential(expected))
+    torch.testing.assert_close(phis, checkpointed.reconstructor.linear_potential(expected))
 
 
 def test_loading_an_unknown_model_uri_is_one_line(trained_run):  # noqa: F811

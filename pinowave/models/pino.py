@@ -2,7 +2,8 @@
 
 Sparse measurements are lifted to the full space-time grid by a linear layer ``I`` along the
 sparse axis, to ``width`` channels by ``P``, zero-padded at the end of both axes, processed by
-``layers`` Fourier layers and projected back to one channel by ``Q``.
+``layers`` Fourier layers and projected back to one channel by ``Q`` (two with
+``outputs=2``: eta and a surface-potential channel, see :class:`PINO`).
 """
 
 from __future__ import annotations
@@ -17,13 +18,16 @@ from torch import nn
 from pinowave.models.errors import PINOError, require_int
 from pinowave.models.spectral import FourierLayer
 
-__all__ = ["CASES", "INPUT_NORMALIZATIONS", "PINO", "count_weights"]
+__all__ = ["CASES", "INPUT_NORMALIZATIONS", "OUTPUTS", "PINO", "count_weights"]
 
 CASES = ("buoy", "radar")
 """Measurement cases: ``"buoy"`` (paper case A, sparse in x) and ``"radar"`` (case B, sparse in t)."""
 
 INPUT_NORMALIZATIONS = ("none", "standardize")
 """How measurements are scaled before the lifting layer ``I`` (see :class:`PINO`)."""
+
+OUTPUTS = (1, 2)
+"""Output channels of a PINO: 1 (eta, the paper) or 2 (eta and a surface-potential channel)."""
 
 PROJECTION_WIDTHS = (128, 32)
 """Hidden widths of the projection ``Q`` (authors' code: ``w -> 128 -> 32 -> 1``)."""
@@ -60,7 +64,8 @@ class PINO(nn.Module):
 
     The architecture of paper Fig. 2 as in the authors' code; its weight count is
     ``n_I (n_sensors + 1) + 2 w + layers (4 w^2 m^2 + w^2 + w) + 128 w + 4289`` with
-    ``n_I = nx`` (buoy) or ``nt`` (radar), every entry of paper Tables A1/A2.
+    ``n_I = nx`` (buoy) or ``nt`` (radar), every entry of paper Tables A1/A2; a second
+    output adds the 33 weights of one more row of the last ``Q`` layer.
 
     Parameters
     ----------
@@ -94,6 +99,11 @@ class PINO(nn.Module):
         hides the wave modulation of a few hundredths (docs/radar.md). The statistics are
         per row over all samples and times, so each sample keeps its own amplitude (a
         per-sample scaling would hide the sea state from the network).
+    outputs : {1, 2}
+        Output channels. 1 (the paper): eta. 2: eta and a second channel that the
+        training module turns into the surface potential Phi^s (``WaveReconstructor``), so
+        that the physics loss no longer needs linear theory to get Phi^s from eta. Both
+        share everything up to the last layer of ``Q``.
     device, dtype
         Factory arguments of the parameters, as for ``torch.nn.Linear``; ``device="meta"``
         builds the model without memory (e.g. to count the weights of large configurations).
@@ -107,7 +117,7 @@ class PINO(nn.Module):
     fourier_layers : torch.nn.ModuleList
         ``layers`` instances of ``FourierLayer``, GELU after each, the last included.
     project : torch.nn.Sequential
-        ``Q``: ``Linear(width -> 128) -> Linear(128 -> 32) -> Linear(32 -> 1)``, no activation in
+        ``Q``: ``Linear(width -> 128) -> Linear(128 -> 32) -> Linear(32 -> outputs)``, no activation in
         between, so ``forward`` applies it as the single affine map it equals (its factors
         multiplied first): identical up to rounding, and the gradients still reach each factor.
 
@@ -136,6 +146,7 @@ class PINO(nn.Module):
         padding: int = 12,
         *,
         input_normalization: Literal["none", "standardize"] = "none",
+        outputs: int = 1,
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
     ) -> None:
@@ -156,6 +167,9 @@ class PINO(nn.Module):
                 f"PINO input_normalization must be one of {INPUT_NORMALIZATIONS}, got {input_normalization!r}"
             )
         self.input_normalization = input_normalization
+        if isinstance(outputs, bool) or outputs not in OUTPUTS:
+            raise PINOError(f"PINO outputs must be one of {OUTPUTS}, got {outputs!r}")
+        self.outputs = outputs
 
         factory = {"device": device, "dtype": dtype}
         if input_normalization == "standardize":
@@ -169,7 +183,7 @@ class PINO(nn.Module):
         self.fourier_layers = nn.ModuleList(
             FourierLayer(self.width, self.modes, **factory) for _ in range(self.layers)
         )
-        widths = (self.width, *PROJECTION_WIDTHS, 1)
+        widths = (self.width, *PROJECTION_WIDTHS, self.outputs)
         self.project = nn.Sequential(
             *(
                 nn.Linear(n_in, n_out, **factory)
@@ -266,7 +280,7 @@ class PINO(nn.Module):
             )
 
     def _collapsed_projection(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """``Q`` as one affine map: weight ``(1, width)`` and bias ``(1,)``."""
+        """``Q`` as one affine map: weight ``(outputs, width)`` and bias ``(outputs,)``."""
         weight, bias = self.project[0].weight, self.project[0].bias
         for linear in self.project[1:]:
             bias = linear.weight @ bias + linear.bias
@@ -285,7 +299,8 @@ class PINO(nn.Module):
         Returns
         -------
         torch.Tensor
-            ``eta`` on the full grid, ``(batch, nx, nt)``.
+            ``eta`` on the full grid, ``(batch, nx, nt)``; with ``outputs=2``, eta and the
+            potential channel stacked, ``(batch, 2, nx, nt)``.
 
         Raises
         ------
@@ -310,14 +325,15 @@ class PINO(nn.Module):
             latent = layer(latent)
         batch, width, padded_nx, padded_nt = latent.shape
         weight, bias = self._collapsed_projection()
-        # Q on the padded grid, then unpad: slicing the one-channel result copies nothing big
-        eta = torch.matmul(weight, latent.view(batch, width, padded_nx * padded_nt))
-        eta = eta.view(batch, padded_nx, padded_nt)[:, : self.nx, : self.nt] + bias
-        return eta
+        # Q on the padded grid, then unpad: slicing the one- or two-channel result copies little
+        output = torch.matmul(weight, latent.view(batch, width, padded_nx * padded_nt))
+        output = output.view(batch, self.outputs, padded_nx, padded_nt)[..., : self.nx, : self.nt]
+        output = output + bias.view(1, -1, 1, 1)
+        return output[:, 0] if self.outputs == 1 else output
 
     def extra_repr(self) -> str:
         return (
             f"case={self.case!r}, n_sensors={self.n_sensors}, nx={self.nx}, nt={self.nt}, "
             f"layers={self.layers}, modes={self.modes}, width={self.width}, padding={self.padding}, "
-            f"input_normalization={self.input_normalization!r}"
+            f"input_normalization={self.input_normalization!r}, outputs={self.outputs}"
         )

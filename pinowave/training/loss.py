@@ -5,6 +5,10 @@ FACTS.md (see ``docs/loss.md``)::
 
     L = w_sensor L_sensor + w_kinematic L_phy,1 + w_dynamic L_phy,2 + lambda_reg L_reg
 
+The weights are the paper's fixed ones unless ``balancing="relobralo"``
+(:mod:`pinowave.training.balancing`). The surface potential is the linear construction of
+the paper from eta unless the caller passes a predicted one (``phis=``).
+
 Every term is evaluated on the central region only (``pinowave.physics.central_slices``),
 divided per sample by ``N_norm = mean(eta_cal^2)`` over the sensors and the central time
 window, and then averaged over the batch.
@@ -16,6 +20,7 @@ import torch
 from torch import Tensor, nn
 
 from pinowave.errors import PinowaveError
+from pinowave.training.balancing import BalancingError, ReLoBraLo, check_balancing
 from pinowave.physics.constants import GRAVITY
 from pinowave.physics.regions import central_slices
 from pinowave.physics.residuals import fsbc_residuals, linear_potential
@@ -39,9 +44,10 @@ class LossInputError(PinowaveError):
 class PINOLoss(nn.Module):
     """Physics-informed loss of the PINO (paper Eqs. 13-18, corrected residuals).
 
-    The surface potential is not a network output: it follows from the predicted elevation
-    by linear theory (``linear_potential``, waves travelling towards +x); the residuals of
-    the kinematic and dynamic surface conditions then follow from ``fsbc_residuals``.
+    In the paper the surface potential is not a network output: it follows from the
+    predicted elevation by linear theory (``linear_potential``, waves travelling towards +x).
+    A model that predicts Phi^s itself passes it as ``phis``. The residuals of the kinematic
+    and dynamic surface conditions then follow from ``fsbc_residuals``.
     Per sample b, with ``C`` the central region and ``T`` its time window:
 
     - ``N_norm[b] = mean_{sensors, T} eta_cal^2``
@@ -71,6 +77,12 @@ class PINOLoss(nn.Module):
         kinematic_weight: Weight of ``L_phy,1`` (paper: 1).
         dynamic_weight: Weight of ``L_phy,2`` (paper: 1).
         regularization_weight: ``lambda_reg``, weight of ``L_reg`` (paper: 0.25).
+        balancing: ``"fixed"`` (the paper: the four weights above throughout) or
+            ``"relobralo"``: each training step multiplies them by the ReLoBraLo multipliers
+            of the terms whose weight is positive (:class:`~pinowave.training.balancing.ReLoBraLo`).
+            Validation and test use the current multipliers without changing them.
+        balancing_alpha, balancing_lookback, balancing_temperature: ReLoBraLo's ``alpha``,
+            mean of ``rho`` and ``T``.
         g: Gravitational acceleration [m/s^2].
 
     Example:
@@ -92,6 +104,10 @@ class PINOLoss(nn.Module):
         kinematic_weight: float = 1.0,
         dynamic_weight: float = 1.0,
         regularization_weight: float = 0.25,
+        balancing: str = "fixed",
+        balancing_alpha: float = 0.99,
+        balancing_lookback: float = 0.99,
+        balancing_temperature: float = 0.1,
         g: float = GRAVITY,
     ) -> None:
         super().__init__()
@@ -135,13 +151,29 @@ class PINOLoss(nn.Module):
             "dynamic": float(dynamic_weight),
             "regularization": float(regularization_weight),
         }
+        try:
+            check_balancing(balancing, alpha=balancing_alpha, lookback=balancing_lookback, temperature=balancing_temperature)
+        except BalancingError as error:
+            raise LossInputError(f"PINOLoss: {error}") from None
+        self.balancing = balancing
+        self.balancer: ReLoBraLo | None = None
+        if balancing == "relobralo":
+            balanced = [name for name, weight in self.weights.items() if weight > 0]
+            self.balancer = ReLoBraLo(
+                balanced, alpha=balancing_alpha, lookback=balancing_lookback, temperature=balancing_temperature
+            )
+
+    def effective_weights(self) -> dict[str, float]:
+        """The weight each term has now: the configured one times its balancing multiplier."""
+        multipliers = self.balancer.weights() if self.balancer is not None else {}
+        return {name: weight * multipliers.get(name, 1.0) for name, weight in self.weights.items()}
 
     def extra_repr(self) -> str:
         weights = ", ".join(f"{name}={value:g}" for name, value in self.weights.items())
         return (
             f"dx={self.dx:g}, dt={self.dt:g}, depth={self.depth:g}, order={self.order}, "
             f"window_alpha={self.window_alpha:g}, potential_window_alpha={self.potential_window_alpha:g}, "
-            f"weights=({weights})"
+            f"weights=({weights}), balancing={self.balancing!r}"
         )
 
     def forward(
@@ -150,6 +182,7 @@ class PINOLoss(nn.Module):
         eta_cal: Tensor,
         sensor_indices: Tensor | Sequence[int],
         *,
+        phis: Tensor | None = None,
         valid: Tensor | None = None,
         return_fields: bool = False,
     ) -> dict[str, Tensor] | tuple[dict[str, Tensor], dict[str, Tensor]]:
@@ -161,6 +194,8 @@ class PINOLoss(nn.Module):
                 "buoy", the calibration buoy (n_sensors = 1) in case "radar".
             sensor_indices: x grid indices of the sensors, shape ``(n_sensors,)`` shared by
                 the batch or ``(batch, n_sensors)``; each in ``[0, nx)``.
+            phis: Predicted surface potential [m^2/s] shaped like ``eta``; None (the paper):
+                the linear potential of ``eta``.
             valid: bool ``(batch, n_sensors, nt)``, False where ``eta_cal`` is no
                 measurement (a gap of an imported record): those samples drop out of
                 ``N_norm``, the sensor term and the sensors' standard deviation, which then
@@ -171,7 +206,7 @@ class PINOLoss(nn.Module):
             ``terms``: dict with keys ``LOSS_TERMS``, each a 0-d tensor; ``"loss"`` is the
             weighted total, the others are unweighted. With ``return_fields``, the tuple
             ``(terms, fields)`` where ``fields`` holds, each ``(batch, nx, nt)``: ``"phis"``,
-            the linear surface potential [m^2/s] (so that SSP(Phi^s) needs no recomputation),
+            the surface potential [m^2/s] the residuals used (``phis`` or the linear one),
             and the residual fields ``"kinematic"`` [m/s] and ``"dynamic"`` [m^2/s^2] (valid
             in the central region only).
 
@@ -180,6 +215,13 @@ class PINOLoss(nn.Module):
                 range, or an all-zero sensor series (N_norm = 0).
         """
         indices = self._check_inputs(eta, eta_cal, sensor_indices)
+        if phis is not None and (
+            not isinstance(phis, Tensor) or phis.shape != eta.shape or phis.dtype != eta.dtype or phis.device != eta.device
+        ):
+            got = (tuple(phis.shape), phis.dtype, phis.device) if isinstance(phis, Tensor) else type(phis).__name__
+            raise LossInputError(
+                f"PINOLoss: phis must be a tensor shaped like eta {tuple(eta.shape)} with its dtype and device, got {got}"
+            )
         batch, nx, nt = eta.shape
         x_central, t_central = central_slices(nx, nt)
 
@@ -209,9 +251,8 @@ class PINOLoss(nn.Module):
         at_sensors = torch.gather(eta, 1, indices.unsqueeze(-1).expand(-1, -1, nt))
         sensor = (weight * (at_sensors[..., t_central] - cal_central).square()).sum(dim=(-2, -1)) / measured
 
-        phis = linear_potential(
-            eta, dx=self.dx, depth=self.depth, window_alpha=self.potential_window_alpha, g=self.g
-        )
+        if phis is None:
+            phis = linear_potential(eta, dx=self.dx, depth=self.depth, window_alpha=self.potential_window_alpha, g=self.g)
         kinematic_field, dynamic_field = fsbc_residuals(
             eta,
             phis,
@@ -240,7 +281,10 @@ class PINOLoss(nn.Module):
             "regularization": regularization,
         }
         terms = {name: (value / n_norm).mean() for name, value in per_sample.items()}
-        total = sum(self.weights[name] * value for name, value in terms.items())
+        if self.balancer is not None and self.training:
+            self.balancer.update(terms)
+        weights = self.effective_weights()
+        total = sum(weights[name] * value for name, value in terms.items())
         terms = {"loss": total, **terms}
         if not return_fields:
             return terms

@@ -24,8 +24,8 @@ from pinowave.metrics import SSP, ssp
 from pinowave.models import PINO, count_weights
 from pinowave.physics.regions import central_slices
 from pinowave.training.errors import CheckpointError
-from pinowave.training.loss import LOSS_TERMS, PINOLoss
-from pinowave.training.reconstructor import WaveReconstructor
+from pinowave.training.loss import LOSS_TERMS, LossInputError, PINOLoss
+from pinowave.training.reconstructor import SURFACE_POTENTIALS, WaveReconstructor
 
 __all__ = ["DATA_LAYOUT_KEY", "PINOModule", "TEST_TABLE_COLUMNS", "load_checkpoint"]
 
@@ -73,6 +73,11 @@ class PINOModule(LightningModule):
             standardised per row (buoy or range bin) with statistics of the training split,
             computed by the data module at the start of ``fit`` and stored with the weights
             (``PINO``; needed for radar, docs/radar.md).
+        surface_potential: Where Phi^s comes from: ``"linear"`` (the paper: linear theory
+            of the predicted eta), ``"network"`` (a second output channel of the PINO) or
+            ``"linear_plus_network"`` (linear theory plus that channel as a correction).
+            Both surface conditions are evaluated on the resulting (eta, Phi^s), and the Phi^s
+            metrics use it (``WaveReconstructor``, docs/loss.md).
         hosm_order: Order M of the HOSM series in the physics loss.
         window_alpha: Tukey parameter of the tapers in the loss (paper: 0.05).
         potential_window_alpha: Tukey parameter of the x taper before the linear Phi^s, in
@@ -82,6 +87,12 @@ class PINOModule(LightningModule):
         kinematic_weight: Weight of L_phy,1.
         dynamic_weight: Weight of L_phy,2.
         regularization_weight: lambda_reg, weight of L_reg.
+        loss_balancing: ``"fixed"`` (the paper's weights throughout) or ``"relobralo"``
+            (Bischof & Kraus 2021; :mod:`pinowave.training.balancing`); the effective weights
+            are logged per epoch as ``train/weight_<term>``.
+        balancing_alpha: ReLoBraLo's memory alpha, in [0, 1].
+        balancing_lookback: ReLoBraLo's mean lookback probability E[rho], in [0, 1].
+        balancing_temperature: ReLoBraLo's temperature T > 0.
         lr: Initial AdamW learning rate.
         weight_decay: AdamW weight decay.
         lr_step_epochs: The learning rate is multiplied by ``lr_gamma`` every this many epochs.
@@ -102,6 +113,7 @@ class PINOModule(LightningModule):
         width: int = 32,
         padding: int = 12,
         input_normalization: Literal["none", "standardize"] = "none",
+        surface_potential: Literal["linear", "network", "linear_plus_network"] = "linear",
         hosm_order: int = 4,
         window_alpha: float = 0.05,
         potential_window_alpha: float | None = None,
@@ -109,6 +121,10 @@ class PINOModule(LightningModule):
         kinematic_weight: float = 1.0,
         dynamic_weight: float = 1.0,
         regularization_weight: float = 0.25,
+        loss_balancing: Literal["fixed", "relobralo"] = "fixed",
+        balancing_alpha: float = 0.99,
+        balancing_lookback: float = 0.99,
+        balancing_temperature: float = 0.1,
         lr: float = 1e-3,
         weight_decay: float = 0.01,
         lr_step_epochs: int = 25,
@@ -137,8 +153,15 @@ class PINOModule(LightningModule):
             h.width,
             h.padding,
             input_normalization=h.get("input_normalization", "none"),
+            outputs=1 if self._surface_potential == "linear" else 2,
         )
-        self.reconstructor = WaveReconstructor(network, dx=h.dx, depth=h.depth, window_alpha=self._potential_window_alpha)
+        self.reconstructor = WaveReconstructor(
+            network,
+            dx=h.dx,
+            depth=h.depth,
+            window_alpha=self._potential_window_alpha,
+            surface_potential=self._surface_potential,
+        )
 
     def configure_losses(self) -> None:
         h = self.hparams
@@ -153,7 +176,19 @@ class PINOModule(LightningModule):
             kinematic_weight=h.kinematic_weight,
             dynamic_weight=h.dynamic_weight,
             regularization_weight=h.regularization_weight,
+            # checkpoints written before balancing existed have none of these: the paper's
+            balancing=h.get("loss_balancing", "fixed"),
+            balancing_alpha=h.get("balancing_alpha", 0.99),
+            balancing_lookback=h.get("balancing_lookback", 0.99),
+            balancing_temperature=h.get("balancing_temperature", 0.1),
         )
+
+    @property
+    def _surface_potential(self) -> str:
+        surface_potential = self.hparams.get("surface_potential", "linear")
+        if surface_potential not in SURFACE_POTENTIALS:
+            raise LossInputError(f"surface_potential must be one of {SURFACE_POTENTIALS}, got {surface_potential!r}")
+        return surface_potential
 
     @property
     def _potential_window_alpha(self) -> float:
@@ -190,13 +225,11 @@ class PINOModule(LightningModule):
         return self.reconstructor(measurements)
 
     def _step(self, batch: dict[str, Tensor], stage: str) -> Tensor:
-        eta = self(batch["input"])
-        terms, fields = self.loss_fn(
-            eta, batch["eta_cal"], batch["sensor_index"], valid=batch.get("eta_cal_valid"), return_fields=True
-        )
+        eta, phis = self.reconstructor.reconstruct(batch["input"])
+        terms = self.loss_fn(eta, batch["eta_cal"], batch["sensor_index"], phis=phis, valid=batch.get("eta_cal_valid"))
         self._log_terms(terms, stage, batch_size=eta.shape[0])
         if "eta" in batch:
-            self._update_ssp(stage, eta, fields["phis"], batch)
+            self._update_ssp(stage, eta.detach(), phis.detach(), batch)
         return terms["loss"]
 
     def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
@@ -213,7 +246,7 @@ class PINOModule(LightningModule):
         if eta.is_cuda:
             torch.cuda.synchronize(eta.device)
         per_sample_time = (time.perf_counter() - started) / eta.shape[0]
-        terms = self.loss_fn(eta, batch["eta_cal"], batch["sensor_index"], valid=batch.get("eta_cal_valid"))
+        terms = self.loss_fn(eta, batch["eta_cal"], batch["sensor_index"], phis=phis, valid=batch.get("eta_cal_valid"))
         self._log_terms(terms, "test", batch_size=eta.shape[0])
         self.log("test/inference_time_s", per_sample_time, on_step=False, on_epoch=True, batch_size=eta.shape[0], sync_dist=True)
         nan = torch.full_like(batch["peak_wavelength"], float("nan"))
@@ -254,6 +287,9 @@ class PINOModule(LightningModule):
     def on_train_epoch_end(self) -> None:
         self.log("train/epoch_time_s", time.perf_counter() - self._epoch_started)
         self.log("train/lr", self.optimizers().param_groups[0]["lr"])
+        if self.loss_fn.balancer is not None:
+            for name, weight in self.loss_fn.effective_weights().items():
+                self.log(f"train/weight_{name}", weight)
         self._log_ssp_variance("train")
 
     def on_validation_epoch_end(self) -> None:
