@@ -491,22 +491,18 @@ def test_an_unreachable_service_is_one_line_within_seconds(
 
 @pytest.mark.parametrize("point", range(2))
 def test_generate_killed_at_a_random_point_resumes_to_the_same_file(world, run, reference_store, tmp_path, fault_table, point):
-    from tests.test_store import assert_same_h5_content
-
     delay = random.Random().uniform(0.0, 1.5)
     out = tmp_path / "o.h5"
     with fault_table.case(f"generate/kill -9 {delay:.2f} s into the run, then resumed") as row:
         outcome = run(_generate(world, out), kill={"when": f"{out}.part", "after": delay})
         row["outcome"] = outcome
         if outcome.code == 0:  # finished before the kill: nothing to resume, still the same file
-            assert_same_h5_content(reference_store, out)
+            assert digest(out) == digest(reference_store)
             return
         assert outcome.code == -signal.SIGKILL and not out.exists(), (delay, outcome.stderr)
         resumed = run(_generate(world, out))
         assert resumed.code == 0 and "Traceback" not in resumed.stderr, (delay, resumed.stderr)
-        # every dataset, dtype, shape and attribute equal. Not byte for byte: the chunks and
-        # metadata of a run that stopped mid-batch land elsewhere in the file (docs/faults.md)
-        assert_same_h5_content(reference_store, out)
+        assert digest(out) == digest(reference_store), delay  # byte for byte
 
 
 def _history(checkpoint: Path) -> list[float]:

@@ -334,6 +334,7 @@ def test_interrupted_run_resumes_to_identical_file(tmp_path, monkeypatch, tiny_c
     assert report.n_resumed == 4 and report.n_written == 8
     assert not Path(f"{out}.part").exists()
     assert_same_h5_content(tiny_reference, out)
+    assert out.read_bytes() == tiny_reference.read_bytes()  # byte for byte, not only in content
 
 
 def test_partial_file_of_another_config_is_refused(tmp_path, monkeypatch, capsys):

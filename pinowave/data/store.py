@@ -465,8 +465,18 @@ def _create_file(file: h5py.File, layout: StoreLayout) -> None:
                 name, shape=shape, dtype=_FIELD_DTYPES.get(name, np.float32), fillvalue=_FIELD_FILL.get(name)
             )
         else:
+            # Every chunk gets its place when the file is created, none when a sample is
+            # written: a run killed mid-sample then leaves no orphaned chunk behind, and a
+            # resumed file equals an uninterrupted one byte for byte. No fill value is
+            # written, so the file stays sparse until the samples arrive.
+            allocate_early = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
+            allocate_early.set_alloc_time(h5py.h5d.ALLOC_TIME_EARLY)
             dataset = file.create_dataset(
-                name, shape=shape, dtype=_FIELD_DTYPES.get(name, np.float32), chunks=(1, *shape[1:])
+                name,
+                shape=shape,
+                dtype=_FIELD_DTYPES.get(name, np.float32),
+                chunks=(1, *shape[1:]),
+                dcpl=allocate_early,
             )
         _set_variable_attributes(dataset, units, long_name)
         attach(dataset, dims)
@@ -1137,7 +1147,8 @@ class WaveStoreWriter:
             # samples an earlier run marked written but whose data never reached the disk
             # (a full disk, a killed writer) are simulated again
             self._reopen_and_verify()
-            self._check_free_space(self.layout.data_bytes() - self.part_path.stat().st_size)
+            # the file is sparse (its chunks are placed, not written): count the written blocks
+            self._check_free_space(self.layout.data_bytes() - self.part_path.stat().st_blocks * 512)
         else:
             try:
                 self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -1154,7 +1165,12 @@ class WaveStoreWriter:
                 progress.create_dataset("status", data=np.zeros(self.layout.n_samples, dtype=np.int8))
                 progress.create_dataset("checksum", data=np.zeros(self.layout.n_samples, dtype=np.uint32))
                 progress.attrs["drop_reasons"] = "{}"
-                file.flush()
+                # Start the samples from the file as it is on disk, exactly as a resumed run
+                # does: HDF5 forgets the free space of a session when the file closes, so a
+                # run that kept the creating session open would place later metadata elsewhere
+                # than one resumed after a kill, and the two files would differ in their bytes.
+                file.close()
+                file = _open_hdf5(self.part_path, "r+", where, **_WRITE_THROUGH)
             except BaseException as error:
                 _close_quietly(file)
                 self.part_path.unlink(missing_ok=True)
