@@ -162,10 +162,13 @@ def test_a_short_balanced_run_keeps_its_weights_finite_and_positive(data, tmp_pa
     assert weights != {"sensor": 1.0, "kinematic": 1.0, "dynamic": 1.0, "regularization": 0.25}  # it moved
     logged = {key: float(value) for key, value in trainer.callback_metrics.items() if key.startswith("train/weight_")}
     assert logged == pytest.approx({f"train/weight_{name}": value for name, value in weights.items()}, rel=1e-5)
-    # validation and test read the weights without moving them
+    # validation leaves the weights alone, and its loss is the configured, unbalanced total
     steps = int(balancer.steps)
-    trainer.validate(module, datamodule=data, verbose=False)
+    [validated] = trainer.validate(module, datamodule=data, verbose=False)
     assert int(balancer.steps) == steps
+    configured = {"sensor": 1.0, "kinematic": 1.0, "dynamic": 1.0, "regularization": 0.25}
+    unbalanced = sum(weight * validated[f"val/{name}"] for name, weight in configured.items())
+    assert validated["val/loss"] == pytest.approx(unbalanced, rel=1e-5)
     # the Phi^s of the metrics is the model's own
     data.setup("test")
     batch = next(iter(data.test_dataloader()))

@@ -80,7 +80,9 @@ class PINOLoss(nn.Module):
         balancing: ``"fixed"`` (the paper: the four weights above throughout) or
             ``"relobralo"``: each training step multiplies them by the ReLoBraLo multipliers
             of the terms whose weight is positive (:class:`~pinowave.training.balancing.ReLoBraLo`).
-            Validation and test use the current multipliers without changing them.
+            The multipliers weigh the training loss only: in eval mode (validation, test)
+            ``"loss"`` is the configured, unbalanced total, one objective over the epochs for
+            early stopping and checkpoint selection.
         balancing_alpha, balancing_lookback, balancing_temperature: ReLoBraLo's ``alpha``,
             mean of ``rho`` and ``T``.
         g: Gravitational acceleration [m/s^2].
@@ -281,9 +283,13 @@ class PINOLoss(nn.Module):
             "regularization": regularization,
         }
         terms = {name: (value / n_norm).mean() for name, value in per_sample.items()}
+        # Balancing steers the optimiser only: outside training the total is the configured
+        # loss, so that val/loss, which early stopping and the best checkpoint follow, stays
+        # one objective over the epochs (the multipliers move every step).
+        weights = self.weights
         if self.balancer is not None and self.training:
             self.balancer.update(terms)
-        weights = self.effective_weights()
+            weights = self.effective_weights()
         total = sum(weights[name] * value for name, value in terms.items())
         terms = {"loss": total, **terms}
         if not return_fields:
