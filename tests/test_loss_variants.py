@@ -114,6 +114,16 @@ def test_relobralo_gives_a_stalling_term_more_weight_and_keeps_the_sum():
     assert balancer.weights() == weights
 
 
+def test_relobralo_waits_for_its_warmup_and_takes_its_reference_there():
+    balancer = ReLoBraLo(["a", "b"], alpha=0.5, lookback=0.0, temperature=1.0, warmup=3)
+    for step in range(3):  # a term that starts near zero and grows, as a PINO's physics terms
+        balancer.update({"a": torch.tensor(1e-6 * 10**step), "b": torch.tensor(1.0)})
+        assert balancer.weights() == {"a": 1.0, "b": 1.0}
+    balancer.update({"a": torch.tensor(0.1, dtype=torch.float64), "b": torch.tensor(1.0, dtype=torch.float64)})
+    assert balancer.initial_losses.tolist() == [0.1, 1.0]
+    assert balancer.weights() == pytest.approx({"a": 1.0, "b": 1.0})  # no growth seen since the reference
+
+
 def test_relobralo_resumes_exactly_from_its_state_dict():
     def losses(step):
         return {"a": torch.tensor(1.0 / (1 + step)), "b": torch.tensor(2.0 + math.sin(step))}
@@ -144,7 +154,7 @@ def tiny_module(data, **options):
 @pytest.mark.filterwarnings("ignore:The '.*dataloader' does not have many workers")
 @pytest.mark.parametrize("surface_potential", ["linear", "network", "linear_plus_network"])
 def test_a_short_balanced_run_keeps_its_weights_finite_and_positive(data, tmp_path, surface_potential):
-    module = tiny_module(data, loss_balancing="relobralo", surface_potential=surface_potential, lr=1e-2)
+    module = tiny_module(data, loss_balancing="relobralo", surface_potential=surface_potential, lr=1e-2, balancing_warmup=2)
     trainer = Trainer(
         accelerator="cpu",
         max_epochs=3,
@@ -184,6 +194,7 @@ def test_a_short_balanced_run_keeps_its_weights_finite_and_positive(data, tmp_pa
         ({"loss_balancing": "relobralo", "balancing_alpha": 1.5}, "balancing_alpha"),
         ({"loss_balancing": "relobralo", "balancing_lookback": -0.1}, "balancing_lookback"),
         ({"loss_balancing": "relobralo", "balancing_temperature": 0.0}, "balancing_temperature"),
+        ({"loss_balancing": "relobralo", "balancing_warmup": -1}, "balancing_warmup"),
         ({"surface_potential": "nonlinear"}, "surface_potential"),
     ],
 )

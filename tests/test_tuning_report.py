@@ -15,8 +15,10 @@ from pinowave.tuning.report import (
     packaged_paper_table,
     print_report,
     read_paper_table,
+    table_cells,
     table_columns,
     to_markdown,
+    write_csv,
     write_report,
 )
 from pinowave.tuning.spec import load_study_spec
@@ -125,11 +127,7 @@ def test_markdown_csv_and_plot(study, tmp_path):
     assert set(table[0]) >= {"model.layers", "n_weights", "ssp_val_variance", "state", "reason"}
     assert {r["state"] for r in table} == {"COMPLETE", "FAIL"}
     assert (
-        float(
-            next(r for r in table if r["model.width"] == "32" and r["model.layers"] == "3")[
-                "paper_ssp_val"
-            ]
-        )
+        float(next(r for r in table if r["model.width"] == "32" and r["model.layers"] == "3")["paper_ssp_val"])
         == 0.1049
     )
     assert paths[2].stat().st_size > 1000
@@ -183,3 +181,35 @@ def test_markdown_without_paper_case(tmp_path):
     text = to_markdown(build_report(study))
     assert "paper" not in text.splitlines()[2]
     assert len(text.splitlines()) == 4 + 2
+
+
+def test_tested_trials_show_their_test_ssps(tmp_path):
+    (tmp_path / "train.yaml").write_text("model: {}\n")
+    path = tmp_path / "ablation.yaml"
+    path.write_text(
+        yaml.safe_dump(
+            {
+                "base_config": "train.yaml",
+                "search_space": {"model.layers": [1, 2], "model.width": [4]},
+                "sampler": {"name": "grid"},
+            }
+        )
+    )
+
+    def tested(trial, context):
+        attrs = {
+            **results(context.params),
+            "ssp_test": 0.2 + 0.01 * context.params["model.layers"],
+            "ssp_phis_test": 0.15,
+        }
+        return TrialResult(value=attrs["loss_val"], attrs=attrs)
+
+    spec = load_study_spec(path)
+    storage = open_storage(str(tmp_path / "s.log"))
+    study = open_study(spec, storage, on_create=lambda s: s.set_user_attr(PARENT_RUN_ATTR, None))
+    run_worker(study, storage, spec, tested)
+    report = build_report(study)
+    assert table_columns(report)[-3:] == ["SSP test", "SSP(Phi^s) test", "state"]
+    assert [table_cells(report, row)[-3] for row in report.rows] == ["0.2100", "0.2200"]
+    header = write_csv(report, tmp_path / "r.csv").read_text().splitlines()[0].split(",")
+    assert "ssp_test" in header and "ssp_phis_test" in header

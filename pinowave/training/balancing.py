@@ -31,7 +31,7 @@ class BalancingError(PinowaveError):
     """An unknown balancing scheme or a balancing parameter out of range (names the key)."""
 
 
-def check_balancing(scheme: object, *, alpha: object, lookback: object, temperature: object) -> None:
+def check_balancing(scheme: object, *, alpha: object, lookback: object, temperature: object, warmup: object = 0) -> None:
     """Raise :class:`BalancingError` naming the first invalid key.
 
     Args:
@@ -39,6 +39,7 @@ def check_balancing(scheme: object, *, alpha: object, lookback: object, temperat
         alpha: ``balancing_alpha`` in [0, 1].
         lookback: ``balancing_lookback`` in [0, 1].
         temperature: ``balancing_temperature`` > 0.
+        warmup: ``balancing_warmup``, an int >= 0.
     """
     if scheme not in BALANCING_SCHEMES:
         raise BalancingError(f"loss_balancing must be one of {BALANCING_SCHEMES}, got {scheme!r}")
@@ -47,6 +48,8 @@ def check_balancing(scheme: object, *, alpha: object, lookback: object, temperat
             raise BalancingError(f"{key} must be a number in [0, 1], got {value!r}")
     if isinstance(temperature, bool) or not isinstance(temperature, (int, float)) or not 0 < temperature < float("inf"):
         raise BalancingError(f"balancing_temperature must be a positive finite number, got {temperature!r}")
+    if isinstance(warmup, bool) or not isinstance(warmup, int) or warmup < 0:
+        raise BalancingError(f"balancing_warmup must be an int >= 0, got {warmup!r}")
 
 
 class ReLoBraLo(nn.Module):
@@ -62,6 +65,12 @@ class ReLoBraLo(nn.Module):
     and start at 1; the loss multiplies them into its configured weights, so the paper's
     1 / 1 / 1 / 0.25 stays the baseline that balancing reshapes.
 
+    The balancing starts after ``warmup`` steps, and ``L_i(0)`` are the losses of that step.
+    A PINO starts from an almost zero field, which satisfies the surface conditions: its
+    physics terms start near zero and then grow, so a lookback to the very first step would
+    see them grow by orders of magnitude and hand them all the weight (measured: the sensor
+    weight fell to 0.002 within 15 quickstart epochs; docs/ablation.md).
+
     The state (multipliers, first and last losses, step count) lives in buffers, so a resumed
     fit continues exactly; the draw of ``rho`` at step ``t`` comes from a generator seeded with
     ``t``, so it needs no saved random state either.
@@ -72,12 +81,22 @@ class ReLoBraLo(nn.Module):
             steps; 0.99 here because a CPU budget runs ~10^3 steps).
         lookback: Mean of ``rho``, in [0, 1] (paper: 0.999).
         temperature: ``T`` > 0 (paper: 0.1): smaller values balance harder.
+        warmup: Training steps with multipliers 1 before the balancing starts (paper: 0).
     """
 
-    def __init__(self, terms: Sequence[str], *, alpha: float = 0.99, lookback: float = 0.99, temperature: float = 0.1) -> None:
+    def __init__(
+        self,
+        terms: Sequence[str],
+        *,
+        alpha: float = 0.99,
+        lookback: float = 0.99,
+        temperature: float = 0.1,
+        warmup: int = 0,
+    ) -> None:
         super().__init__()
-        check_balancing("relobralo", alpha=alpha, lookback=lookback, temperature=temperature)
+        check_balancing("relobralo", alpha=alpha, lookback=lookback, temperature=temperature, warmup=warmup)
         self.terms = tuple(terms)
+        self.warmup = warmup
         self.alpha, self.lookback, self.temperature = float(alpha), float(lookback), float(temperature)
         n_terms = len(self.terms)
         self.register_buffer("multipliers", torch.ones(n_terms, dtype=torch.float64))
@@ -86,7 +105,10 @@ class ReLoBraLo(nn.Module):
         self.register_buffer("steps", torch.zeros((), dtype=torch.long))
 
     def extra_repr(self) -> str:
-        return f"terms={self.terms}, alpha={self.alpha:g}, lookback={self.lookback:g}, temperature={self.temperature:g}"
+        return (
+            f"terms={self.terms}, alpha={self.alpha:g}, lookback={self.lookback:g}, "
+            f"temperature={self.temperature:g}, warmup={self.warmup}"
+        )
 
     def weights(self) -> dict[str, float]:
         """The current multiplier of each term."""
@@ -103,7 +125,10 @@ class ReLoBraLo(nn.Module):
         values = torch.stack([losses[name].detach().to(device=device, dtype=torch.float64) for name in self.terms])
         if not bool(torch.isfinite(values).all()) or not bool((values > 0).all()):
             return
-        if int(self.steps) == 0:
+        if int(self.steps) < self.warmup:
+            self.steps += 1
+            return
+        if int(self.steps) == self.warmup:
             self.initial_losses.copy_(values)
             self.previous_losses.copy_(values)
         n_terms = len(self.terms)

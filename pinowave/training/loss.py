@@ -83,8 +83,8 @@ class PINOLoss(nn.Module):
             The multipliers weigh the training loss only: in eval mode (validation, test)
             ``"loss"`` is the configured, unbalanced total, one objective over the epochs for
             early stopping and checkpoint selection.
-        balancing_alpha, balancing_lookback, balancing_temperature: ReLoBraLo's ``alpha``,
-            mean of ``rho`` and ``T``.
+        balancing_alpha, balancing_lookback, balancing_temperature, balancing_warmup:
+            ReLoBraLo's ``alpha``, mean of ``rho``, ``T`` and the steps before it starts.
         g: Gravitational acceleration [m/s^2].
 
     Example:
@@ -110,6 +110,7 @@ class PINOLoss(nn.Module):
         balancing_alpha: float = 0.99,
         balancing_lookback: float = 0.99,
         balancing_temperature: float = 0.1,
+        balancing_warmup: int = 100,
         g: float = GRAVITY,
     ) -> None:
         super().__init__()
@@ -154,7 +155,13 @@ class PINOLoss(nn.Module):
             "regularization": float(regularization_weight),
         }
         try:
-            check_balancing(balancing, alpha=balancing_alpha, lookback=balancing_lookback, temperature=balancing_temperature)
+            check_balancing(
+                balancing,
+                alpha=balancing_alpha,
+                lookback=balancing_lookback,
+                temperature=balancing_temperature,
+                warmup=balancing_warmup,
+            )
         except BalancingError as error:
             raise LossInputError(f"PINOLoss: {error}") from None
         self.balancing = balancing
@@ -162,7 +169,11 @@ class PINOLoss(nn.Module):
         if balancing == "relobralo":
             balanced = [name for name, weight in self.weights.items() if weight > 0]
             self.balancer = ReLoBraLo(
-                balanced, alpha=balancing_alpha, lookback=balancing_lookback, temperature=balancing_temperature
+                balanced,
+                alpha=balancing_alpha,
+                lookback=balancing_lookback,
+                temperature=balancing_temperature,
+                warmup=balancing_warmup,
             )
 
     def effective_weights(self) -> dict[str, float]:

@@ -93,6 +93,8 @@ class PINOModule(LightningModule):
         balancing_alpha: ReLoBraLo's memory alpha, in [0, 1].
         balancing_lookback: ReLoBraLo's mean lookback probability E[rho], in [0, 1].
         balancing_temperature: ReLoBraLo's temperature T > 0.
+        balancing_warmup: Training steps before ReLoBraLo starts (its reference losses are
+            those of that step; the PINO's physics terms start near zero).
         lr: Initial AdamW learning rate.
         weight_decay: AdamW weight decay.
         lr_step_epochs: The learning rate is multiplied by ``lr_gamma`` every this many epochs.
@@ -125,6 +127,7 @@ class PINOModule(LightningModule):
         balancing_alpha: float = 0.99,
         balancing_lookback: float = 0.99,
         balancing_temperature: float = 0.1,
+        balancing_warmup: int = 100,
         lr: float = 1e-3,
         weight_decay: float = 0.01,
         lr_step_epochs: int = 25,
@@ -181,6 +184,7 @@ class PINOModule(LightningModule):
             balancing_alpha=h.get("balancing_alpha", 0.99),
             balancing_lookback=h.get("balancing_lookback", 0.99),
             balancing_temperature=h.get("balancing_temperature", 0.1),
+            balancing_warmup=h.get("balancing_warmup", 100),
         )
 
     @property

@@ -36,6 +36,8 @@ from pinowave.tuning.study import final_trials, stored_spec
 N_WEIGHTS, EPOCHS = "n_weights", "epochs"
 METRICS = ("loss_train", "loss_val", "ssp_train", "ssp_val", "ssp_val_variance")
 RESULT_ATTRS = (N_WEIGHTS, EPOCHS, *METRICS)
+TEST_METRICS = ("ssp_test", "ssp_phis_test")
+"""Test SSPs of a trial's best checkpoint: shown when the study tests its trials (``--test_after_fit``)."""
 PAPER_KEYS = ("layers", "modes", "width")  # what identifies a row of the paper's table
 
 # result key -> column heading
@@ -47,6 +49,8 @@ _HEADINGS = {
     "ssp_train": "SSP train",
     "ssp_val": "SSP val",
     "ssp_val_variance": "SSP val var",
+    "ssp_test": "SSP test",
+    "ssp_phis_test": "SSP(Phi^s) test",
 }
 _PAPER_SHOWN = (N_WEIGHTS, EPOCHS, "loss_val", "ssp_val", "ssp_val_variance")
 
@@ -219,6 +223,7 @@ def _row(
 ) -> ReportRow:
     params = {**trial.system_attrs.get("fixed_params", {}), **trial.params}
     results = {name: trial.user_attrs.get(name) for name in RESULT_ATTRS}
+    results.update({name: trial.user_attrs[name] for name in TEST_METRICS if trial.user_attrs.get(name) is not None})
     kind, reason = "", ""
     if trial.state == TrialState.FAIL:
         kind = trial.user_attrs.get(FAILURE_KIND_ATTR, "error")
@@ -242,9 +247,15 @@ def _shows_paper(report: StudyReport) -> bool:
     return bool(report.paper_case) and any(row.paper is not None for row in report.rows)
 
 
+def result_keys(report: StudyReport) -> tuple[str, ...]:
+    """The result columns: :data:`RESULT_ATTRS`, and the test SSPs when a trial was tested."""
+    tested = any(row.results.get(k) is not None for row in report.rows for k in TEST_METRICS)
+    return (*RESULT_ATTRS, *TEST_METRICS) if tested else RESULT_ATTRS
+
+
 def table_columns(report: StudyReport) -> list[str]:
     """Headings of the printed and Markdown tables (paper columns when a row matches)."""
-    columns = ["trial", *report.parameter_labels, *(_HEADINGS[k] for k in RESULT_ATTRS), "state"]
+    columns = ["trial", *report.parameter_labels, *(_HEADINGS[k] for k in result_keys(report)), "state"]
     if _shows_paper(report):
         columns += [f"paper {_HEADINGS[k]}" for k in _PAPER_SHOWN]
     return columns
@@ -254,7 +265,7 @@ def table_cells(report: StudyReport, row: ReportRow, with_reason: bool = True) -
     """The formatted cells of one row, in the order of :func:`table_columns`."""
     cells = [str(row.trial) + (" *" if row.trial == report.best_trial else "")]
     cells += [_format_param(row.params.get(k)) for k in report.parameter_keys]
-    cells += [_format(k, row.results.get(k)) for k in RESULT_ATTRS]
+    cells += [_format(k, row.results.get(k)) for k in result_keys(report)]
     cells.append(row.state_text(with_reason))
     if _shows_paper(report):
         if row.paper is None:
@@ -301,7 +312,7 @@ def to_markdown(report: StudyReport) -> str:
 def write_csv(report: StudyReport, path: str | Path) -> Path:
     """Full-precision rows: parameters, results, state, reason, and the paper's results."""
     path = Path(path)
-    header = ["trial", *report.parameter_keys, *RESULT_ATTRS, "state", "failure_kind", "reason"]
+    header = ["trial", *report.parameter_keys, *result_keys(report), "state", "failure_kind", "reason"]
     if report.paper_case:
         header += [f"paper_{k}" for k in RESULT_ATTRS]
     with path.open("w", newline="") as handle:
@@ -309,7 +320,7 @@ def write_csv(report: StudyReport, path: str | Path) -> Path:
         writer.writerow(header)
         for row in report.rows:
             line = [row.trial, *(row.params.get(k) for k in report.parameter_keys)]
-            line += [row.results.get(k) for k in RESULT_ATTRS]
+            line += [row.results.get(k) for k in result_keys(report)]
             line += [row.state, row.kind, row.reason]
             if report.paper_case:
                 line += [

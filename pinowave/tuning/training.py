@@ -197,6 +197,9 @@ def train_trial(trial: optuna.Trial, context: TrialContext) -> TrialResult:
         "best_epoch": result.best_epoch,
         "epochs_run": result.epochs_run,
         **{column: result.metrics.get(key) for column, key in RESULT_METRICS.items()},
+        # a study that tests its trials (--test_after_fit=true) shows their test SSPs too
+        "ssp_test": result.test_metrics.get("test/ssp_eta"),
+        "ssp_phis_test": result.test_metrics.get("test/ssp_phis"),
         MLFLOW_RUN_ATTR: result.mlflow_run_id,
         "best_checkpoint": result.best_checkpoint,
     }
