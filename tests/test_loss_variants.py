@@ -6,9 +6,9 @@ import math
 
 import pytest
 import torch
+from _training_fixtures import write_store
 from lightning.pytorch import Trainer
 
-from _training_fixtures import write_store
 from pinowave.data.datamodule import WaveDataModule
 from pinowave.models import PINO, count_weights
 from pinowave.physics.constants import GRAVITY
@@ -67,9 +67,9 @@ def test_a_scaled_or_shifted_pair_violates_the_surface_conditions(nonlinear_sea,
     if perturbation == "phis x1.3":
         phis = 1.3 * phis
     elif perturbation == "phis shifted 1 s in time":
-        phis = torch.roll(phis, shifts=int(round(1.0 / DT)), dims=-1)
+        phis = torch.roll(phis, shifts=round(1.0 / DT), dims=-1)
     elif perturbation == "phis shifted 5 m in x":
-        phis = torch.roll(phis, shifts=int(round(5.0 / DX)), dims=-2)
+        phis = torch.roll(phis, shifts=round(5.0 / DX), dims=-2)
     else:
         eta = 1.3 * eta
     perturbed = physics_terms(eta, phis, cal, sensors)

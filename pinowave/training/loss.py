@@ -20,10 +20,10 @@ import torch
 from torch import Tensor, nn
 
 from pinowave.errors import PinowaveError
-from pinowave.training.balancing import BalancingError, ReLoBraLo, check_balancing
 from pinowave.physics.constants import GRAVITY
 from pinowave.physics.regions import central_slices
 from pinowave.physics.residuals import fsbc_residuals, linear_potential
+from pinowave.training.balancing import BalancingError, ReLoBraLo, check_balancing
 
 __all__ = ["LOSS_TERMS", "LossInputError", "PINOLoss"]
 
