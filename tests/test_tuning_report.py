@@ -161,54 +161,33 @@ def test_bad_paper_table(tmp_path):
         read_paper_table(tmp_path / "missing.csv")
 
 
-def test_markdown_without_paper_case(tmp_path):
+def run_small_study(tmp_path, sampler, objective_function, **extra):
+    """A 2-trial study over model.layers [1, 2], run to the end with ``objective_function``."""
     (tmp_path / "train.yaml").write_text("model: {}\n")
-    path = tmp_path / "open.yaml"
-    path.write_text(
-        yaml.safe_dump(
-            {
-                "base_config": "train.yaml",
-                "search_space": {"model.layers": [1, 2], "model.width": [4]},
-                "sampler": {"name": "random", "seed": 1},
-                "budget": {"n_trials": 2},
-            }
-        )
-    )
+    path = tmp_path / "small.yaml"
+    content = {"base_config": "train.yaml", "search_space": {"model.layers": [1, 2], "model.width": [4]}}
+    path.write_text(yaml.safe_dump({**content, "sampler": sampler, **extra}))
     spec = load_study_spec(path)
     storage = open_storage(str(tmp_path / "s.log"))
     study = open_study(spec, storage, on_create=lambda s: s.set_user_attr(PARENT_RUN_ATTR, None))
-    run_worker(study, storage, spec, objective)
+    run_worker(study, storage, spec, objective_function)
+    return study
+
+
+def test_markdown_without_paper_case(tmp_path):
+    study = run_small_study(tmp_path, {"name": "random", "seed": 1}, objective, budget={"n_trials": 2})
     text = to_markdown(build_report(study))
     assert "paper" not in text.splitlines()[2]
     assert len(text.splitlines()) == 4 + 2
 
 
 def test_tested_trials_show_their_test_ssps(tmp_path):
-    (tmp_path / "train.yaml").write_text("model: {}\n")
-    path = tmp_path / "ablation.yaml"
-    path.write_text(
-        yaml.safe_dump(
-            {
-                "base_config": "train.yaml",
-                "search_space": {"model.layers": [1, 2], "model.width": [4]},
-                "sampler": {"name": "grid"},
-            }
-        )
-    )
-
     def tested(trial, context):
-        attrs = {
-            **results(context.params),
-            "ssp_test": 0.2 + 0.01 * context.params["model.layers"],
-            "ssp_phis_test": 0.15,
-        }
+        test_ssps = {"ssp_test": 0.2 + 0.01 * context.params["model.layers"], "ssp_phis_test": 0.15}
+        attrs = {**results(context.params), **test_ssps}
         return TrialResult(value=attrs["loss_val"], attrs=attrs)
 
-    spec = load_study_spec(path)
-    storage = open_storage(str(tmp_path / "s.log"))
-    study = open_study(spec, storage, on_create=lambda s: s.set_user_attr(PARENT_RUN_ATTR, None))
-    run_worker(study, storage, spec, tested)
-    report = build_report(study)
+    report = build_report(run_small_study(tmp_path, {"name": "grid"}, tested))
     assert table_columns(report)[-3:] == ["SSP test", "SSP(Phi^s) test", "state"]
     assert [table_cells(report, row)[-3] for row in report.rows] == ["0.2100", "0.2200"]
     header = write_csv(report, tmp_path / "r.csv").read_text().splitlines()[0].split(",")
