@@ -80,7 +80,8 @@ class ReLoBraLo(nn.Module):
         alpha: Memory of the multipliers, in [0, 1] (paper: 0.999 over tens of thousands of
             steps; 0.99 here because a CPU budget runs ~10^3 steps).
         lookback: Mean of ``rho``, in [0, 1] (paper: 0.999).
-        temperature: ``T`` > 0 (paper: 0.1): smaller values balance harder.
+        temperature: ``T`` > 0 (paper: 0.1; 1 here, measured in docs/ablation.md: 0.1 starves the
+            sensor term of a PINO): smaller values balance harder.
         warmup: Training steps with multipliers 1 before the balancing starts (paper: 0).
     """
 
@@ -90,7 +91,7 @@ class ReLoBraLo(nn.Module):
         *,
         alpha: float = 0.99,
         lookback: float = 0.99,
-        temperature: float = 0.1,
+        temperature: float = 1.0,
         warmup: int = 0,
     ) -> None:
         super().__init__()

@@ -109,7 +109,7 @@ class PINOLoss(nn.Module):
         balancing: str = "fixed",
         balancing_alpha: float = 0.99,
         balancing_lookback: float = 0.99,
-        balancing_temperature: float = 0.1,
+        balancing_temperature: float = 1.0,
         balancing_warmup: int = 100,
         g: float = GRAVITY,
     ) -> None:

@@ -126,7 +126,7 @@ class PINOModule(LightningModule):
         loss_balancing: Literal["fixed", "relobralo"] = "fixed",
         balancing_alpha: float = 0.99,
         balancing_lookback: float = 0.99,
-        balancing_temperature: float = 0.1,
+        balancing_temperature: float = 1.0,
         balancing_warmup: int = 100,
         lr: float = 1e-3,
         weight_decay: float = 0.01,
@@ -183,7 +183,7 @@ class PINOModule(LightningModule):
             balancing=h.get("loss_balancing", "fixed"),
             balancing_alpha=h.get("balancing_alpha", 0.99),
             balancing_lookback=h.get("balancing_lookback", 0.99),
-            balancing_temperature=h.get("balancing_temperature", 0.1),
+            balancing_temperature=h.get("balancing_temperature", 1.0),
             balancing_warmup=h.get("balancing_warmup", 100),
         )
 
