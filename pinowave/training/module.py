@@ -24,8 +24,8 @@ from pinowave.metrics import SSP, ssp
 from pinowave.models import PINO, count_weights
 from pinowave.physics.regions import central_slices
 from pinowave.training.errors import CheckpointError
-from pinowave.training.loss import LOSS_TERMS, LossInputError, PINOLoss
-from pinowave.training.reconstructor import SURFACE_POTENTIALS, WaveReconstructor
+from pinowave.training.loss import LOSS_TERMS, PINOLoss
+from pinowave.training.reconstructor import WaveReconstructor
 
 __all__ = ["DATA_LAYOUT_KEY", "PINOModule", "TEST_TABLE_COLUMNS", "load_checkpoint"]
 
@@ -189,10 +189,8 @@ class PINOModule(LightningModule):
 
     @property
     def _surface_potential(self) -> str:
-        surface_potential = self.hparams.get("surface_potential", "linear")
-        if surface_potential not in SURFACE_POTENTIALS:
-            raise LossInputError(f"surface_potential must be one of {SURFACE_POTENTIALS}, got {surface_potential!r}")
-        return surface_potential
+        # checkpoints written before the option have none: the paper's; WaveReconstructor checks it
+        return self.hparams.get("surface_potential", "linear")
 
     @property
     def _potential_window_alpha(self) -> float:

@@ -10,8 +10,8 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from pinowave.errors import PinowaveError
 from pinowave.physics.residuals import linear_potential
+from pinowave.training.loss import LossInputError
 
 __all__ = ["SURFACE_POTENTIALS", "WaveReconstructor"]
 
@@ -60,11 +60,11 @@ class WaveReconstructor(nn.Module):
     ) -> None:
         super().__init__()
         if surface_potential not in SURFACE_POTENTIALS:
-            raise PinowaveError(f"surface_potential must be one of {SURFACE_POTENTIALS}, got {surface_potential!r}")
+            raise LossInputError(f"surface_potential must be one of {SURFACE_POTENTIALS}, got {surface_potential!r}")
         outputs = getattr(network, "outputs", 1)
         expected = 1 if surface_potential == "linear" else 2
         if outputs != expected:
-            raise PinowaveError(
+            raise LossInputError(
                 f"surface_potential={surface_potential!r} needs a network with {expected} output(s), got {outputs}"
             )
         self.network = network
