@@ -40,7 +40,7 @@ def main() -> None:
     parser.add_argument("--horizon", type=float, default=100.0)
     args = parser.parse_args()
 
-    from pinowave.data.store import WaveStore
+    from pinowave.data.reader import WaveStore
     from pinowave.prediction import forecast_fields, masked_ssp
 
     store = WaveStore(args.data)

@@ -119,7 +119,7 @@ def _dataset_seconds(seconds_per_sample_step: dict[float, float], cutoff: float)
 def summarize(path: str | os.PathLike[str]) -> None:
     """Print, per (Lp, epsilon), how many samples each stabilisation level took and the energy
     removed, and the energy drift of the untouched (level 0) samples."""
-    from pinowave.data.store import WaveStore
+    from pinowave.data.reader import WaveStore
 
     store = WaveStore(path)
     levels, removed, drift = store.stabilization_level, store.energy_removed, store.energy_drift

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 import yaml
 
-from pinowave.data.store import Grid, RadarSettings, SampleMetadata, StoreLayout, WaveStoreWriter
+from pinowave.data.layout import Grid, RadarSettings, SampleMetadata, StoreLayout
+from pinowave.data.writer import WaveStoreWriter
 from pinowave.physics.constants import GRAVITY
 from pinowave.sensors import buoy_indices
 

@@ -7,10 +7,11 @@ import logging
 import numpy as np
 import pytest
 import torch
-
 from _training_fixtures import DT, DX, NT, NX, RADAR_STRIDE, SPLITS, write_store
+
 from pinowave.data.datamodule import DataConfigError, WaveDataModule
-from pinowave.data.store import StoreError, WaveStore
+from pinowave.data.layout import StoreError
+from pinowave.data.reader import WaveStore
 
 
 @pytest.fixture(scope="module")

@@ -25,7 +25,8 @@ from pinowave.data.generate import (
     sample_seeds,
     stratified_split,
 )
-from pinowave.data.store import StoreError, WaveStore
+from pinowave.data.layout import StoreError
+from pinowave.data.reader import WaveStore
 from pinowave.physics.hosm import SimulationDiverged
 from pinowave.sensors import buoy_indices, shadow_mask
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 
+from pinowave.data.reader import WaveStore
 from pinowave.data.records import RecordError, read_record, resample_record
-from pinowave.data.store import WaveStore
 from pinowave.physics.constants import GRAVITY
 from tests._training_fixtures import DEPTH, DT, DX, NT, NX, trained_run  # noqa: F401
 

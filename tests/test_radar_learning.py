@@ -13,12 +13,12 @@ import math
 import numpy as np
 import pytest
 import torch
+from _training_fixtures import DEPTH, linear_sea
 from lightning.pytorch import Trainer
 
-from _training_fixtures import DEPTH, linear_sea
-
 from pinowave.data.datamodule import WaveDataModule
-from pinowave.data.store import Grid, RadarSettings, SampleMetadata, StoreLayout, WaveStoreWriter
+from pinowave.data.layout import Grid, RadarSettings, SampleMetadata, StoreLayout
+from pinowave.data.writer import WaveStoreWriter
 from pinowave.models import PINO, PINOError, count_weights
 from pinowave.sensors.radar import radar_snapshots
 from pinowave.training.loss import PINOLoss
@@ -170,7 +170,7 @@ def test_snapshot_count_that_does_not_fit_the_model_names_field_and_sizes(radar_
 
 
 def test_file_without_radar_fields_is_one_line(tmp_path):
-    from pinowave.data.store import StoreError
+    from pinowave.data.layout import StoreError
 
     path = tmp_path / "no_calibration.h5"
     x, t = np.arange(NX) * DX, np.arange(NT) * DT

@@ -7,11 +7,11 @@ import csv
 import numpy as np
 import pytest
 import torch
-
 from _training_fixtures import SPLITS, trained_run, write_store  # noqa: F401 (fixture)
+
 from pinowave.cli import main as pinowave_main
 from pinowave.data.datamodule import WaveDataModule
-from pinowave.data.store import WaveStore
+from pinowave.data.reader import WaveStore
 from pinowave.training.module import load_checkpoint
 
 
@@ -108,6 +108,7 @@ def test_missing_required_option_is_one_line(capsys):
 
 def test_radar_model_reconstructs_a_radar_file(tmp_path, capsys):
     from _training_fixtures import tiny_config
+
     from pinowave.training.runner import fit_from_config
 
     store = write_store(tmp_path / "radar.h5")

@@ -11,15 +11,9 @@ import h5py
 import numpy as np
 import pytest
 
-from pinowave.data.store import (
-    Grid,
-    RadarSettings,
-    SampleMetadata,
-    StoreError,
-    StoreLayout,
-    WaveStore,
-    WaveStoreWriter,
-)
+from pinowave.data.layout import Grid, RadarSettings, SampleMetadata, StoreError, StoreLayout
+from pinowave.data.reader import WaveStore
+from pinowave.data.writer import WaveStoreWriter
 
 NX, NT, N_SAMPLES, N_BUOYS = 24, 30, 5, 3
 
@@ -608,10 +602,10 @@ def test_output_paths_are_checked_before_any_work(tmp_path):
 
 
 def test_too_little_free_space_is_refused_before_any_work(tmp_path, monkeypatch):
-    from pinowave.data import store as store_module
+    from pinowave.data import writer as writer_module
 
     layout = _layout()
-    monkeypatch.setattr(store_module, "_free_bytes", lambda folder: 1000)
+    monkeypatch.setattr(writer_module, "free_bytes", lambda folder: 1000)
     with pytest.raises(StoreError, match=r"needs about [\d.]+ [kMG]?B more on disk, .* has 1000 B free"):
         WaveStoreWriter(tmp_path / "data.h5", layout).open()
     assert not (tmp_path / "data.h5.part").exists()

@@ -13,7 +13,7 @@ import yaml
 from _training_fixtures import tiny_config, write_config
 
 import pinowave.training.runner as runner
-from pinowave.data.store import StoreError
+from pinowave.data.layout import StoreError
 from pinowave.models import PINOError
 from pinowave.training.cli import FitResult
 from pinowave.tuning.errors import StudyFileError

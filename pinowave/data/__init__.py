@@ -5,7 +5,7 @@
 """
 
 from pinowave.data.config import ConfigError, GenerationConfig
-from pinowave.data.store import (
+from pinowave.data.layout import (
     CASE_FIELDS,
     FIELD_NAMES,
     SPLIT_CODES,
@@ -14,9 +14,9 @@ from pinowave.data.store import (
     SampleMetadata,
     StoreError,
     StoreLayout,
-    WaveStore,
-    WaveStoreWriter,
 )
+from pinowave.data.reader import WaveStore
+from pinowave.data.writer import WaveStoreWriter
 
 __all__ = [
     "CASE_FIELDS",

@@ -1,7 +1,8 @@
 """LightningDataModule over a wave store file (HDF5, ``README.md, "Dataset file"``).
 
-The file format belongs to :mod:`pinowave.data.store`; this module only chooses samples
-(the split stored in the file), optionally subsamples the grid, and batches.
+The file format belongs to :mod:`pinowave.data.layout` (read by :mod:`pinowave.data.reader`);
+this module only chooses samples (the split stored in the file), optionally subsamples the
+grid, and batches.
 
 Batches are dicts of tensors (``b`` samples, the grid after subsampling):
 
@@ -51,7 +52,8 @@ from lightning.pytorch import LightningDataModule
 from lightning.pytorch.utilities.rank_zero import rank_zero_info, rank_zero_only
 from torch.utils.data import DataLoader, Dataset
 
-from pinowave.data.store import CASE_FIELDS, StoreError, WaveStore
+from pinowave.data.layout import CASE_FIELDS, StoreError
+from pinowave.data.reader import WaveStore
 from pinowave.errors import PinowaveError
 
 __all__ = ["DataConfigError", "WaveDataModule", "WaveSamples"]

@@ -38,14 +38,14 @@ from typing import Any
 import h5py
 import numpy as np
 
-from pinowave.data.store import (
+from pinowave.data.layout import StoreError
+from pinowave.data.output_files import (
     PART_SUFFIX,
-    StoreError,
-    _free_bytes,
-    _fsync,
-    _io_reason,
-    _disk_size,
     check_output_path,
+    disk_size,
+    free_bytes,
+    fsync,
+    io_reason,
     write_failure,
 )
 
@@ -95,9 +95,9 @@ def write_forecast_file(
     part = path.with_name(path.name + PART_SUFFIX)
     path.parent.mkdir(parents=True, exist_ok=True)
     needed = sum(array.nbytes for array in values.values()) + 2**20
-    free = _free_bytes(path.parent)
+    free = free_bytes(path.parent)
     if 0 <= free < needed:
-        raise StoreError(f"{path}: needs about {_disk_size(needed)} on disk, {path.parent} has {_disk_size(free)} free")
+        raise StoreError(f"{path}: needs about {disk_size(needed)} on disk, {path.parent} has {disk_size(free)} free")
     checksums = {name: zlib.crc32(array.tobytes()) for name, array in values.items()}
     try:
         with h5py.File(part, "w") as file:
@@ -116,9 +116,9 @@ def write_forecast_file(
     except BaseException:
         part.unlink(missing_ok=True)
         raise
-    _fsync(part)
+    fsync(part)
     os.replace(part, path)
-    _fsync(path.parent)
+    fsync(path.parent)
     return path
 
 
@@ -135,5 +135,5 @@ def read_forecast_file(path: str | os.PathLike[str]) -> tuple[dict[str, np.ndarr
             arrays = {name: file[name][()] for name in FORECAST_FIELDS}
             attributes = {name: value for name, value in file.attrs.items()}
     except OSError as error:
-        raise StoreError(f"{path}: cannot read the forecast file ({_io_reason(error)})") from None
+        raise StoreError(f"{path}: cannot read the forecast file ({io_reason(error)})") from None
     return arrays, attributes

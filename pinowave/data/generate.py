@@ -46,17 +46,11 @@ import torch
 
 from pinowave.configs import CONFIG_FOLDERS, ConfigNotFound, resolve_config
 from pinowave.data.config import ConfigError, GenerationConfig
-from pinowave.data.store import (
-    SPLIT_CODES,
-    Grid,
-    RadarSettings,
-    SampleMetadata,
-    StoreLayout,
-    WaveStoreWriter,
-)
+from pinowave.data.layout import SPLIT_CODES, Grid, RadarSettings, SampleMetadata, StoreLayout
+from pinowave.data.writer import WaveStoreWriter
 from pinowave.errors import PinowaveError
 from pinowave.physics.dispersion import angular_frequency
-from pinowave.physics.hosm import SpectralFilter, simulate, wave_energy
+from pinowave.physics.hosm import SimulationReport, SpectralFilter, simulate, wave_energy
 from pinowave.physics.spectral import spectral_derivative
 from pinowave.physics.spectrum import linear_sea_state
 from pinowave.sensors import buoy_series, radar_snapshots, snapshot_stride
@@ -288,7 +282,14 @@ simulation), 0.18 s at 4 s; a slow blow-up grows over tens of seconds."""
 
 
 def energy_drift(
-    eta: torch.Tensor, phis: torch.Tensor, *, dx: float, depth: float, stride: int, growth_only: bool = False
+    eta: torch.Tensor,
+    phis: torch.Tensor,
+    *,
+    dx: float,
+    depth: float,
+    stride: int,
+    growth_only: bool = False,
+    order: int = ENERGY_SERIES_ORDER,
 ) -> torch.Tensor:
     """Largest relative change of the wave energy over a run's saved times.
 
@@ -299,16 +300,17 @@ def energy_drift(
         depth: Water depth [m].
         stride: Measure every ``stride``-th time (the first one included).
         growth_only: Count only increases (for filtered runs, which lose energy by design).
+        order: Order of the HOSM series of the energy (``ENERGY_SERIES_ORDER`` by default).
 
     Returns:
         float64 ``(b,)``: max_t (E(t) - E(t_0)) / E(t_0), in absolute value unless
-        ``growth_only``; E from the dealiased series of order ``ENERGY_SERIES_ORDER``
+        ``growth_only``; E from the dealiased series of order ``order``
         (``physics.hosm.wave_energy``), evaluated in float64.
     """
     times = torch.arange(0, eta.shape[-1], stride, device=eta.device)
     eta, phis = eta[..., times].double(), phis[..., times].double()
     # bounded memory: the padded series of order 8 makes ~30 temporaries of b x chunk x n_pad
-    chunk = max(1, 2**20 // (eta.shape[0] * eta.shape[1] * (ENERGY_SERIES_ORDER + 4) // 2))
+    chunk = max(1, 2**20 // (eta.shape[0] * eta.shape[1] * (order + 4) // 2))
     energy = torch.cat(
         [
             wave_energy(
@@ -316,7 +318,7 @@ def energy_drift(
                 phis[..., i : i + chunk],
                 dx=dx,
                 depth=depth,
-                order=ENERGY_SERIES_ORDER,
+                order=order,
                 dim=-2,
                 dealias=True,
             )
@@ -326,6 +328,66 @@ def energy_drift(
     )
     change = (energy - energy[:, :1]) / energy[:, :1]
     return (change if growth_only else change.abs()).amax(dim=-1).cpu()
+
+
+def simulate_periodic(
+    config: GenerationConfig,
+    samples: Sequence[PlannedSample],
+    on_progress: Callable[[float], None] | None = None,
+    level: int = 0,
+) -> SimulationReport:
+    """The HOSM run of a batch of samples of the same Lp on the whole periodic domain.
+
+    The initial linear sea, the relaxation with the ramp, and the outputs every ``dt_out``
+    over the record and the future, as :func:`simulate_samples` saves them (which adds the
+    sensors and the energy check); a script that needs the periodic fields (e.g. to measure
+    their energy) gets exactly the generator's run.
+
+    Args:
+        config: A validated config.
+        samples: Samples sharing ``peak_wavelength``.
+        on_progress: Called with the fraction of the simulated time done, after each step.
+        level: Stabilisation level (0: all modes, no filter).
+
+    Returns:
+        ``simulate``'s report: fields ``(b, n_points, n_steps_out + n_steps_future)`` in the
+        config's dtype, from the start of the record on.
+    """
+    grid = config.grid
+    lp = samples[0].peak_wavelength
+    eta0, phis0 = linear_sea_state(
+        [s.peak_wavelength for s in samples],
+        [s.steepness for s in samples],
+        nx=grid.n_points,
+        dx=grid.dx,
+        depth=config.depth,
+        seed=[s.seed for s in samples],
+        gamma=config.spectrum.gamma,
+        sigma_a=config.spectrum.sigma_a,
+        sigma_b=config.spectrum.sigma_b,
+        dtype=getattr(torch, config.dtype),
+        device=torch.device(config.device),
+    )
+    tp = peak_period(lp, config.depth)
+    cutoff = config.physics.max_wavenumber_factor
+    relaxation = config.physics.relaxation_periods * tp
+    t_out = relaxation + grid.dt_out * torch.arange(grid.n_steps_out + grid.n_steps_future, dtype=torch.float64)
+    end_time = float(t_out[-1])
+    return simulate(
+        eta0,
+        phis0,
+        dx=grid.dx,
+        depth=config.depth,
+        order=config.physics.order,
+        t_out=t_out,
+        ramp_time=config.physics.ramp_periods * tp,
+        truncation=config.physics.truncation,
+        dt=config.physics.dt,
+        on_step=None if on_progress is None else lambda t: on_progress(t / end_time),
+        max_wavenumber=None if cutoff is None else cutoff * 2 * math.pi / lp,
+        spectral_filter=stabilization_filter(config, lp, level),
+        report=True,
+    )
 
 
 def simulate_samples(
@@ -355,41 +417,8 @@ def simulate_samples(
     grid = config.grid
     device = torch.device(config.device)
     dtype = getattr(torch, config.dtype)
-    lp = samples[0].peak_wavelength
-    eta0, phis0 = linear_sea_state(
-        [s.peak_wavelength for s in samples],
-        [s.steepness for s in samples],
-        nx=grid.n_points,
-        dx=grid.dx,
-        depth=config.depth,
-        seed=[s.seed for s in samples],
-        gamma=config.spectrum.gamma,
-        sigma_a=config.spectrum.sigma_a,
-        sigma_b=config.spectrum.sigma_b,
-        dtype=dtype,
-        device=device,
-    )
-    tp = peak_period(lp, config.depth)
-    cutoff = config.physics.max_wavenumber_factor
-    relaxation = config.physics.relaxation_periods * tp
     n_record, n_future = grid.n_steps_out, grid.n_steps_future
-    t_out = relaxation + grid.dt_out * torch.arange(n_record + n_future, dtype=torch.float64)
-    end_time = float(t_out[-1])
-    run = simulate(
-        eta0,
-        phis0,
-        dx=grid.dx,
-        depth=config.depth,
-        order=config.physics.order,
-        t_out=t_out,
-        ramp_time=config.physics.ramp_periods * tp,
-        truncation=config.physics.truncation,
-        dt=config.physics.dt,
-        on_step=None if on_progress is None else lambda t: on_progress(t / end_time),
-        max_wavenumber=None if cutoff is None else cutoff * 2 * math.pi / lp,
-        spectral_filter=stabilization_filter(config, lp, level),
-        report=True,
-    )
+    run = simulate_periodic(config, samples, on_progress, level)
     eta, phis = run.eta, run.phis
     diverged = run.diverged.numpy().copy()
     divergence_time = run.divergence_time.numpy().copy()
@@ -520,6 +549,11 @@ class WorkerError(RuntimeError):
     """A worker process of a parallel generation failed or died."""
 
 
+# A small pool of our own rather than concurrent.futures.ProcessPoolExecutor, for two things
+# it lacks before Python 3.14 (``terminate_workers``): stopping workers in the middle of a
+# batch on Ctrl-C or SIGTERM (shutdown(cancel_futures=True) lets a running batch finish, and
+# the interpreter then waits for it at exit), and workers that notice a parent killed with
+# kill -9 (a pool worker blocks forever on its task queue, whose write end it holds itself).
 def _worker_main(tasks: multiprocessing.Queue, results: multiprocessing.Queue) -> None:
     """Loop of a worker process: simulate the batches it is given until it gets None."""
     # Ctrl-C reaches the whole process group: only the parent handles it (and terminates us).
@@ -862,6 +896,7 @@ __all__ = [
     "plan_batches",
     "plan_samples",
     "sample_seeds",
+    "simulate_periodic",
     "simulate_samples",
     "stabilization_filter",
     "store_layout",

@@ -21,9 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
+from pinowave.data.layout import SPLIT_CODES, Grid, SampleMetadata, StoreLayout
 from pinowave.data.records import BuoyRecord, RecordError
+from pinowave.data.writer import WaveStoreWriter
 from pinowave.physics.regions import central_slices
-from pinowave.data.store import SPLIT_CODES, Grid, SampleMetadata, StoreLayout, WaveStoreWriter
 
 __all__ = ["ImportGrid", "ImportSummary", "buoy_grid_indices", "write_record_windows"]
 

@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pinowave.data.store import StoreError
+from pinowave.data.layout import StoreError
 
 __all__ = [
     "LENGTH_UNITS",

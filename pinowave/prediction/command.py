@@ -121,7 +121,7 @@ def forecast(
     Raises:
         ForecastError, StoreError, CheckpointError, ModelLoadError: one line, nothing written.
     """
-    from pinowave.data.store import check_output_path
+    from pinowave.data.output_files import check_output_path
     from pinowave.training.reconstruct import load_model_and_data
 
     out_path, input_path = Path(out), Path(input)

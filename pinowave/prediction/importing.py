@@ -194,7 +194,7 @@ def import_record(
     Returns:
         An :class:`pinowave.data.importer.ImportSummary`.
     """
-    from pinowave.data.store import check_output_path
+    from pinowave.data.output_files import check_output_path
 
     out_path = Path(out)
     check_output_path(out_path, overwrite=overwrite)

@@ -188,7 +188,7 @@ def stream(
     Returns:
         A :class:`StreamSummary`.
     """
-    from pinowave.data.store import check_output_path
+    from pinowave.data.output_files import check_output_path
     from pinowave.prediction.command import point_indices, propagation_settings, requested_state_index
     from pinowave.prediction.importing import prepare_record
 
@@ -306,7 +306,7 @@ def stream(
                 try:
                     _append(file, row, growing)
                 except OSError as error:  # a full disk, typically: the finished updates stay readable
-                    from pinowave.data.store import write_failure
+                    from pinowave.data.output_files import write_failure
 
                     raise write_failure(
                         out_path, f"writing update {update}", error,

@@ -190,7 +190,7 @@ class PinowaveCLI(LightningCLI):
         config = self.config.get(str(self.subcommand), self.config) if self.subcommand else self.config
         root = (config.get("trainer") or {}).get("default_root_dir")
         if root:
-            from pinowave.data.store import check_output_folder
+            from pinowave.data.output_files import check_output_folder
 
             check_output_folder(Path(str(root)), f"trainer.default_root_dir {root}")
         # A generation config named inside a training config is found beside that config

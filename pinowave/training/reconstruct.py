@@ -64,7 +64,7 @@ def reconstruct(
         ReconstructionError, StoreError, DataConfigError, CheckpointError, ModelLoadError:
             bad arguments or inputs, with a one-line message; nothing is written then.
     """
-    from pinowave.data.store import check_output_path
+    from pinowave.data.output_files import check_output_path
 
     out = Path(out)
     input_path = Path(input_path)
@@ -166,7 +166,8 @@ def _write_output(
     """Write the reconstruction store and the time table, each complete or not at all."""
     from dataclasses import replace
 
-    from pinowave.data.store import Grid, StoreError, StoreLayout, WaveStoreWriter
+    from pinowave.data.layout import Grid, StoreError, StoreLayout
+    from pinowave.data.writer import WaveStoreWriter
     from pinowave.tracking.callback import write_table
 
     store = data.store

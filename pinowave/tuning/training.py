@@ -152,7 +152,7 @@ def train_trial(trial: optuna.Trial, context: TrialContext) -> TrialResult:
         StudyCannotRun: the data cannot be read (no trial can run; fix and rerun).
     """
     from pinowave.data.datamodule import DataConfigError
-    from pinowave.data.store import StoreError
+    from pinowave.data.layout import StoreError
     from pinowave.models import PINOError
     from pinowave.training.loss import LossInputError
     from pinowave.training.runner import fit_from_config

@@ -14,12 +14,11 @@ import sys
 import time
 from pathlib import Path
 
+import _training_fixtures as fixtures
 import optuna
 import pytest
 import yaml
 from mlflow.tracking import MlflowClient
-
-import _training_fixtures as fixtures
 
 pytestmark = [pytest.mark.integration, pytest.mark.timeout(900)]
 
@@ -114,7 +113,7 @@ def check_logged_model(stack, run_id: str, store: Path) -> None:
     """The run's model loads through the server and reconstructs a sample of the store."""
     import torch
 
-    from pinowave.data.store import WaveStore
+    from pinowave.data.reader import WaveStore
     from pinowave.tracking.models import load_logged_model
 
     module, metadata = load_logged_model(f"runs:/{run_id}/model", tracking_uri=stack.tracking_uri)
