@@ -47,6 +47,6 @@ split:
   val: 0.2
   test: 0.2
   seed: 0
-batch_size: 16
+batch_size: 48            # samples of one Lp per batch: 96 per Lp = 2 batches; the steep half (eps >= 0.08) is one batch, so its stabilised samples are re-run together (docs/physics.md, "Performance")
 dtype: float32           # all-mode float32 agrees with float64 to SSP 3e-4..1.1e-3 at eps 0.13 (docs/physics.md) at half the cost
 device: cpu
