@@ -5,6 +5,7 @@ Sizes a training config for a machine before spending hours on it, e.g. ``conf/c
 
     python benchmarks/training_step.py --nx 500 --nt 250 --layers 2 --modes 24 --width 12 --batch 4
     python benchmarks/training_step.py --nx 244 --nt 244 --layers 2 --modes 16 --width 8     # quickstart
+    python benchmarks/training_step.py --modes 64 --time_padding 12 6 --rounds 3   # FFT lengths 262 and 256 side by side
 
 Prints seconds per sample (the fastest of ``--repeats`` calls, as timeit does, since on a shared
 machine slower calls measure the neighbours) for the network alone, the loss alone, the whole
@@ -44,21 +45,56 @@ def main() -> None:
     parser.add_argument("--modes", type=int, default=24)
     parser.add_argument("--width", type=int, default=12)
     parser.add_argument("--padding", type=int, default=12)
+    parser.add_argument(
+        "--time_padding", type=int, nargs="+", default=[None],
+        help="t-axis paddings to time side by side (default: --padding), e.g. 12 6",
+    )
     parser.add_argument("--batch", type=int, default=4)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--rounds", type=int, default=1, help="interleaved rounds over the --time_padding values")
     parser.add_argument("--train_samples", type=int, default=634)
     parser.add_argument("--val_samples", type=int, default=211)
     args = parser.parse_args()
 
-    torch.manual_seed(0)
-    module = PINOModule(
-        nx=args.nx, nt=args.nt, dx=args.dx, dt=args.dt,
-        layers=args.layers, modes=args.modes, width=args.width, padding=args.padding,
-    )
-    optimizer = torch.optim.AdamW(module.parameters(), lr=1e-3)
     measurements = torch.randn(args.batch, 5, args.nt)
     calibration = 0.5 * torch.randn(args.batch, 5, args.nt)
     sensors = buoy_indices(args.nx, 5)
+    results: dict[int | None, list[tuple[float, float, float, float]]] = {p: [] for p in args.time_padding}
+    modules = {}
+    for time_padding in args.time_padding:
+        torch.manual_seed(0)
+        modules[time_padding] = PINOModule(
+            nx=args.nx, nt=args.nt, dx=args.dx, dt=args.dt, layers=args.layers, modes=args.modes,
+            width=args.width, padding=args.padding, time_padding=time_padding,
+        )
+    # Rounds interleave the variants, so that a noisy neighbour slows all of them alike.
+    for _ in range(args.rounds):
+        for time_padding, module in modules.items():
+            results[time_padding].append(time_module(module, measurements, calibration, sensors, args))
+
+    first = None
+    for time_padding, rounds in results.items():
+        module = modules[time_padding]
+        t_network, t_loss, t_step, t_eval = (min(values) for values in zip(*rounds, strict=True))
+        first = t_step if first is None else first
+        epoch = t_step * args.train_samples + t_eval * args.val_samples
+        network = module.reconstructor.network
+        print(
+            f"grid {args.nx} x {args.nt} padded to {args.nx + network.padding} x {args.nt + network.time_padding}, "
+            f"layers {args.layers}, modes {args.modes}, width {args.width}, "
+            f"{module.n_weights:,} weights, batch {args.batch}, {torch.get_num_threads()} threads"
+        )
+        print(f"  network fwd+bwd {t_network:.3f} s/sample, loss fwd+bwd {t_loss:.3f} s/sample")
+        print(
+            f"  training step {t_step:.3f} s/sample ({t_step / first:.2f} x the first), "
+            f"validation {t_eval:.3f} s/sample"
+        )
+        print(f"  epoch of {args.train_samples} train + {args.val_samples} val samples: {epoch / 60:.1f} min")
+
+
+def time_module(module, measurements, calibration, sensors, args) -> tuple[float, float, float, float]:
+    """Seconds per sample of the network, the loss, a training step and a validation step."""
+    optimizer = torch.optim.AdamW(module.parameters(), lr=1e-3)
 
     def network() -> None:
         module(measurements).sum().backward()
@@ -76,17 +112,7 @@ def main() -> None:
         with torch.no_grad():
             module.loss_fn(module(measurements), calibration, sensors)
 
-    t_network, t_loss = per_sample(network, args.batch, args.repeats), per_sample(loss, args.batch, args.repeats)
-    t_step, t_eval = per_sample(step, args.batch, args.repeats), per_sample(evaluate, args.batch, args.repeats)
-    epoch = t_step * args.train_samples + t_eval * args.val_samples
-    print(
-        f"grid {args.nx} x {args.nt}, layers {args.layers}, modes {args.modes}, width {args.width}, "
-        f"{module.n_weights:,} weights, batch {args.batch}, {torch.get_num_threads()} threads"
-    )
-    print(f"  network fwd+bwd {t_network:.3f} s/sample, loss fwd+bwd {t_loss:.3f} s/sample")
-    print(f"  training step {t_step:.3f} s/sample, validation {t_eval:.3f} s/sample")
-    print(f"  epoch of {args.train_samples} train + {args.val_samples} val samples: {epoch / 60:.1f} min")
-
+    return tuple(per_sample(function, args.batch, args.repeats) for function in (network, loss, step, evaluate))
 
 if __name__ == "__main__":
     main()

@@ -117,7 +117,7 @@ def reference_pino_forward(model: PINO, measurements: torch.Tensor) -> torch.Ten
     else:
         field = model.lift_sensors(measurements)
     latent = model.lift_channels(field.unsqueeze(-1)).permute(0, 3, 1, 2)
-    latent = F.pad(latent, [0, model.padding, 0, model.padding])
+    latent = F.pad(latent, [0, model.time_padding, 0, model.padding])
     for layer in model.fourier_layers:
         pointwise = F.conv2d(
             latent, layer.pointwise_weight[:, :, None, None], layer.pointwise_bias
@@ -173,10 +173,12 @@ def test_input_shape_follows_case(case):
 
 @pytest.mark.parametrize("case", ["buoy", "radar"])
 @pytest.mark.parametrize(
-    ("nx", "nt", "padding"), [(16, 12, 3), (15, 17, 0), (14, 9, 2)]
+    ("nx", "nt", "padding", "time_padding"),
+    [(16, 12, 3, None), (15, 17, 0, None), (14, 9, 2, None), (16, 12, 3, 0), (15, 13, 1, 5)],
 )
-def test_forward_matches_reference_implementation(case, nx, nt, padding):
-    model = small_pino(case, nx, nt, padding=padding, dtype=torch.float64)
+def test_forward_matches_reference_implementation(case, nx, nt, padding, time_padding):
+    model = small_pino(case, nx, nt, padding=padding, time_padding=time_padding, dtype=torch.float64)
+    assert model.time_padding == (padding if time_padding is None else time_padding)
     measurements = sample_input(model, dtype=torch.float64)
     torch.testing.assert_close(
         model(measurements),
@@ -184,6 +186,15 @@ def test_forward_matches_reference_implementation(case, nx, nt, padding):
         rtol=1e-10,
         atol=1e-12,
     )
+
+
+def test_time_padding_bounds_the_time_modes():
+    # 12 + 3 = 15 padded points hold 8 t-modes; 12 + 0 hold only 7
+    assert small_pino("buoy", 16, 12, modes=8, padding=3).modes == 8
+    with pytest.raises(PINOError, match=r"does not fit t: needs modes <= \(nt \+ time_padding\)//2 \+ 1 = 7"):
+        small_pino("buoy", 16, 12, modes=8, padding=3, time_padding=0)
+    with pytest.raises(PINOError, match="time_padding"):
+        small_pino("buoy", 16, 12, time_padding=-1)
 
 
 def test_float32_agrees_with_float64_after_double():
@@ -416,11 +427,11 @@ def test_wrong_input_dtype_raises():
         ({"nx": 20, "padding": 0, "modes": 11}, r"2\*modes=22 <= nx \+ padding = 20"),
         (
             {"nx": 1000, "nt": 500, "padding": 12, "modes": 258},
-            r"modes <= \(nt \+ padding\)//2 \+ 1 = 257",
+            r"modes <= \(nt \+ time_padding\)//2 \+ 1 = 257",
         ),
         (
             {"nx": 40, "nt": 19, "padding": 0, "modes": 11},
-            r"modes <= \(nt \+ padding\)//2 \+ 1 = 10",
+            r"modes <= \(nt \+ time_padding\)//2 \+ 1 = 10",
         ),
     ],
 )

@@ -118,7 +118,7 @@ def test_predict_returns_eta_and_its_linear_potential(data, tmp_path):
 
 
 def test_checkpoint_round_trip_keeps_weights_and_data_layout(data, tmp_path):
-    module = tiny_module(data)
+    module = tiny_module(data, time_padding=2)
     trainer = quiet_trainer(tmp_path, max_epochs=1, limit_val_batches=1)
     trainer.fit(module, datamodule=data)
     path = tmp_path / "model.ckpt"
@@ -129,6 +129,7 @@ def test_checkpoint_round_trip_keeps_weights_and_data_layout(data, tmp_path):
     for (name, a), (_, b) in zip(module.state_dict().items(), loaded.state_dict().items()):
         torch.testing.assert_close(a, b, msg=name)
     assert not loaded.training
+    assert (loaded.reconstructor.network.padding, loaded.reconstructor.network.time_padding) == (4, 2)
 
 
 def test_loading_something_else_as_a_checkpoint_fails_in_one_line(tmp_path):

@@ -82,12 +82,16 @@ class PINO(nn.Module):
         Number of Fourier layers ``n_F``.
     modes : int
         Fourier modes ``n_m`` kept per layer: x-modes ``[:modes]`` and ``[-modes:]``, t-modes
-        ``[:modes]``. Needs ``2 * modes <= nx + padding`` and ``modes <= (nt + padding)//2 + 1``.
+        ``[:modes]``. Needs ``2 * modes <= nx + padding`` and ``modes <= (nt + time_padding)//2 + 1``.
     width : int
         Number of latent channels ``n_w``.
     padding : int
-        Zeros appended at the end of both axes before the Fourier layers (paper: 12, so that
-        500 -> 512); removed before ``Q``.
+        Zeros appended at the end of the x axis before the Fourier layers (paper: 12, so that
+        500 -> 512), and of the t axis unless ``time_padding`` is given; removed before ``Q``.
+    time_padding : int or None
+        Zeros appended at the end of the t axis; ``None`` (the paper): ``padding``. A separate
+        value lets each padded axis be a fast FFT length: a 250-point time axis padded by 12
+        is 262 = 2 x 131 points, whose transforms cost twice those of 256 (docs/ablation.md).
     input_normalization : {"none", "standardize"}
         ``"none"`` (the paper): measurements enter ``I`` as they are. ``"standardize"``:
         each row of the input (a buoy in case A, a range bin in case B) is shifted and
@@ -145,6 +149,7 @@ class PINO(nn.Module):
         width: int = 32,
         padding: int = 12,
         *,
+        time_padding: int | None = None,
         input_normalization: Literal["none", "standardize"] = "none",
         outputs: int = 1,
         device: torch.device | str | None = None,
@@ -161,6 +166,9 @@ class PINO(nn.Module):
         self.modes = require_int("PINO", "modes", modes, minimum=1)
         self.width = require_int("PINO", "width", width, minimum=1)
         self.padding = require_int("PINO", "padding", padding, minimum=0)
+        self.time_padding = (
+            self.padding if time_padding is None else require_int("PINO", "time_padding", time_padding, minimum=0)
+        )
         self._check_modes_fit()
         if input_normalization not in INPUT_NORMALIZATIONS:
             raise PINOError(
@@ -193,7 +201,7 @@ class PINO(nn.Module):
         self._reset_linear_layers()  # the Fourier layers drew their own weights
 
     def _check_modes_fit(self) -> None:
-        padded_nx, padded_nt = self.nx + self.padding, self.nt + self.padding
+        padded_nx, padded_nt = self.nx + self.padding, self.nt + self.time_padding
         if 2 * self.modes > padded_nx:
             raise PINOError(
                 f"PINO modes={self.modes} does not fit x: needs 2*modes={2 * self.modes} <= "
@@ -201,7 +209,7 @@ class PINO(nn.Module):
             )
         if self.modes > padded_nt // 2 + 1:
             raise PINOError(
-                f"PINO modes={self.modes} does not fit t: needs modes <= (nt + padding)//2 + 1 = "
+                f"PINO modes={self.modes} does not fit t: needs modes <= (nt + time_padding)//2 + 1 = "
                 f"{padded_nt // 2 + 1}"
             )
 
@@ -320,7 +328,7 @@ class PINO(nn.Module):
             field.unsqueeze(1),
             self.lift_channels.weight.view(1, -1, 1, 1),
         )
-        latent = F.pad(latent, (0, self.padding, 0, self.padding))
+        latent = F.pad(latent, (0, self.time_padding, 0, self.padding))
         for layer in self.fourier_layers:
             latent = layer(latent)
         batch, width, padded_nx, padded_nt = latent.shape
@@ -335,5 +343,6 @@ class PINO(nn.Module):
         return (
             f"case={self.case!r}, n_sensors={self.n_sensors}, nx={self.nx}, nt={self.nt}, "
             f"layers={self.layers}, modes={self.modes}, width={self.width}, padding={self.padding}, "
+            f"time_padding={self.time_padding}, "
             f"input_normalization={self.input_normalization!r}, outputs={self.outputs}"
         )

@@ -68,7 +68,10 @@ class PINOModule(LightningModule):
         layers: Fourier layers n_F.
         modes: Fourier modes n_m kept per axis.
         width: Latent channels n_w.
-        padding: Zero padding at the end of both axes before the Fourier layers.
+        padding: Zero padding at the end of the x axis before the Fourier layers, and of
+            the t axis unless ``time_padding`` is set.
+        time_padding: Zero padding at the end of the t axis; ``None``: ``padding`` (paper).
+            Pick it so that ``nt + time_padding`` is a fast FFT length (e.g. 250 + 6 = 256).
         input_normalization: ``"none"`` (paper) or ``"standardize"``: measurements are
             standardised per row (buoy or range bin) with statistics of the training split,
             computed by the data module at the start of ``fit`` and stored with the weights
@@ -114,6 +117,7 @@ class PINOModule(LightningModule):
         modes: int = 128,
         width: int = 32,
         padding: int = 12,
+        time_padding: int | None = None,
         input_normalization: Literal["none", "standardize"] = "none",
         surface_potential: Literal["linear", "network", "linear_plus_network"] = "linear",
         hosm_order: int = 4,
@@ -155,6 +159,8 @@ class PINOModule(LightningModule):
             h.modes,
             h.width,
             h.padding,
+            # checkpoints written before the option pad both axes alike
+            time_padding=h.get("time_padding"),
             input_normalization=h.get("input_normalization", "none"),
             outputs=1 if self._surface_potential == "linear" else 2,
         )
