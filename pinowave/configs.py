@@ -22,11 +22,20 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
+
+import yaml
 
 from pinowave.errors import PinowaveError
 
-__all__ = ["CONFIG_FOLDERS", "ConfigNotFound", "packaged_configs", "resolve_config", "resolve_relative"]
+__all__ = [
+    "CONFIG_FOLDERS",
+    "ConfigNotFound",
+    "packaged_configs",
+    "read_yaml_file",
+    "resolve_config",
+    "resolve_relative",
+]
 
 Kind = Literal["training", "generation", "sweep"]
 
@@ -119,3 +128,29 @@ def resolve_relative(value: str, config_file: str | os.PathLike[str] | None, kin
         f"{what} {value}: no such file (looked in {' and '.join(folders)}) and no packaged {kind} config "
         f"of that name (packaged: {', '.join(packaged) or 'none'})"
     )
+
+
+def read_yaml_file(path: str | os.PathLike[str], error: type[PinowaveError], what: str = "config file") -> Any:
+    """The content of a YAML file (None for an empty one), with one-line errors.
+
+    Args:
+        path: The file.
+        error: The error class to raise (the caller's: ``ConfigError``, ``StudyFileError``).
+        what: What the file is, for the message (``"study file"``).
+
+    Raises:
+        error: The file is missing or unreadable, or not YAML (naming the line).
+    """
+    source = str(path)
+    try:
+        text = Path(path).read_text()
+    except FileNotFoundError:
+        raise error(f"{source}: no such {what}") from None
+    except OSError as failure:
+        raise error(f"{source}: cannot be read ({failure.strerror or failure})") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as failure:
+        mark = getattr(failure, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise error(f"{source}: not valid YAML{where}") from None

@@ -455,10 +455,10 @@ def test_largest_modes_accepted(config):
 def test_spectral_conv_rejects_grid_too_small():
     conv = SpectralConv2d(width=2, modes=5)
     with pytest.raises(
-        PINOError, match="2\\*modes=10 x-modes but the \\(padded\\) x axis has 9"
+        PINOError, match="does not fit x: needs 2\\*modes=10 <= nx = 9"
     ):
         conv(torch.randn(1, 2, 9, 12))
-    with pytest.raises(PINOError, match="exceeds the 4 t-frequencies"):
+    with pytest.raises(PINOError, match="does not fit t: needs modes <= nt//2 \\+ 1 = 4"):
         conv(torch.randn(1, 2, 12, 7))
 
 

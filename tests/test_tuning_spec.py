@@ -163,11 +163,11 @@ def test_bad_study_files_fail_with_one_line(tmp_path, content, expected):
 
 
 def test_unreadable_files(tmp_path):
-    with pytest.raises(StudyFileError, match="study file not found"):
+    with pytest.raises(StudyFileError, match="no such study file"):
         load_study_spec(tmp_path / "nope.yaml")
     bad = tmp_path / "bad.yaml"
     bad.write_text("search_space: [unclosed\n")
-    with pytest.raises(StudyFileError, match=r"not valid YAML \(line 2\)"):
+    with pytest.raises(StudyFileError, match="not valid YAML at line 2"):
         load_study_spec(bad)
     bad.write_text("- just\n- a list\n")
     with pytest.raises(StudyFileError, match="expected a mapping of study settings, got list"):

@@ -20,12 +20,11 @@ import os
 import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import torch
-import yaml
 
+from pinowave.configs import read_yaml_file
 from pinowave.errors import PinowaveError
 from pinowave.physics.constants import PhysicsInputError
 from pinowave.physics.hosm import TRUNCATIONS
@@ -337,18 +336,7 @@ class GenerationConfig:
             ConfigError: If the file is missing, not YAML, not a mapping, or invalid.
         """
         source = str(path)
-        try:
-            text = Path(path).read_text()
-        except FileNotFoundError:
-            raise ConfigError(f"{source}: no such config file") from None
-        except OSError as error:
-            raise ConfigError(f"{source}: cannot be read ({error.strerror or error})") from None
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as error:
-            mark = getattr(error, "problem_mark", None)
-            where = f" at line {mark.line + 1}" if mark is not None else ""
-            raise ConfigError(f"{source}: not valid YAML{where}") from None
+        data = read_yaml_file(path, ConfigError)
         if data is not None and not isinstance(data, Mapping):
             raise ConfigError(f"{source}: expected a mapping of config sections, got {type(data).__name__}")
         return cls.from_dict(data, source)

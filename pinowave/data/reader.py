@@ -53,6 +53,19 @@ from pinowave.data.layout import (
 from pinowave.data.output_files import io_reason
 
 
+def _field_group(file: h5py.File, names: tuple[str, ...], where: str, why: str) -> bool:
+    """Whether the fields ``names``, which only make sense together, are in ``file``.
+
+    Raises:
+        StoreError: If some of them are there and others not (naming the first missing one).
+    """
+    present = [name in file for name in names]
+    if any(present) and not all(present):
+        missing = names[present.index(False)]
+        raise StoreError(f"{where}: field {missing!r} is missing ({why})")
+    return all(present)
+
+
 def _dataset(file: h5py.File, name: str, where: str) -> h5py.Dataset:
     item = file.get(name)
     if not isinstance(item, h5py.Dataset):
@@ -110,25 +123,12 @@ def read_layout(file: h5py.File, where: str) -> StoreLayout:
             interval=float(_attribute(file, "radar_interval", where)),
             noise_std=float(file.attrs.get("radar_noise_std", 0.0)),
         )
-    has_eta, has_phis = "eta" in file, "phis" in file
-    if has_eta != has_phis:
-        missing = "phis" if has_eta else "eta"
-        raise StoreError(f"{where}: field {missing!r} is missing (ground truth needs both eta and phis)")
+    has_eta = _field_group(file, ("eta", "phis"), where, "ground truth needs both eta and phis")
     t_future = None
-    present_future = [name for name in FUTURE_FIELDS if name in file]
-    if present_future:
-        if len(present_future) != len(FUTURE_FIELDS):
-            missing = next(name for name in FUTURE_FIELDS if name not in file)
-            raise StoreError(f"{where}: field {missing!r} is missing (the future record needs both)")
+    if _field_group(file, FUTURE_FIELDS, where, "the future record needs both"):
         t_future = np.asarray(_dataset(file, "t_future", where)[()], dtype=np.float64)
-    present_stabilization = [name for name in STABILIZATION_FIELDS if name in file]
-    if present_stabilization and len(present_stabilization) != len(STABILIZATION_FIELDS):
-        missing = next(name for name in STABILIZATION_FIELDS if name not in file)
-        raise StoreError(f"{where}: field {missing!r} is missing (the stabilisation record needs both)")
-    present_measured = [name for name in MEASURED_FIELDS if name in file]
-    if present_measured and len(present_measured) != len(MEASURED_FIELDS):
-        missing = next(name for name in MEASURED_FIELDS if name not in file)
-        raise StoreError(f"{where}: field {missing!r} is missing (imported measurements need both)")
+    present_stabilization = _field_group(file, STABILIZATION_FIELDS, where, "the stabilisation record needs all three")
+    present_measured = _field_group(file, MEASURED_FIELDS, where, "imported measurements need both")
     layout = StoreLayout(
         grid=grid,
         metadata=metadata,
@@ -139,8 +139,8 @@ def read_layout(file: h5py.File, where: str) -> StoreLayout:
         source=str(_attribute(file, "source", where)),
         generator_config=_attribute(file, "generator_config", where) if "generator_config" in file.attrs else None,
         t_future=t_future,
-        stabilization=bool(present_stabilization),
-        measured=bool(present_measured),
+        stabilization=present_stabilization,
+        measured=present_measured,
         record_start=_attribute(file, "record_start", where) if "record_start" in file.attrs else None,
     )
     if "calibration_eta" in file and radar is None:

@@ -16,7 +16,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from pinowave.models.errors import PINOError, require_int
-from pinowave.models.spectral import FourierLayer
+from pinowave.models.spectral import FourierLayer, check_modes_fit
 
 __all__ = ["CASES", "INPUT_NORMALIZATIONS", "OUTPUTS", "PINO", "count_weights"]
 
@@ -169,7 +169,10 @@ class PINO(nn.Module):
         self.time_padding = (
             self.padding if time_padding is None else require_int("PINO", "time_padding", time_padding, minimum=0)
         )
-        self._check_modes_fit()
+        check_modes_fit(
+            self.modes, self.nx + self.padding, self.nt + self.time_padding,
+            who="PINO ", x_axis="nx + padding", t_axis="(nt + time_padding)",
+        )
         if input_normalization not in INPUT_NORMALIZATIONS:
             raise PINOError(
                 f"PINO input_normalization must be one of {INPUT_NORMALIZATIONS}, got {input_normalization!r}"
@@ -199,19 +202,6 @@ class PINO(nn.Module):
             )
         )
         self._reset_linear_layers()  # the Fourier layers drew their own weights
-
-    def _check_modes_fit(self) -> None:
-        padded_nx, padded_nt = self.nx + self.padding, self.nt + self.time_padding
-        if 2 * self.modes > padded_nx:
-            raise PINOError(
-                f"PINO modes={self.modes} does not fit x: needs 2*modes={2 * self.modes} <= "
-                f"nx + padding = {padded_nx}"
-            )
-        if self.modes > padded_nt // 2 + 1:
-            raise PINOError(
-                f"PINO modes={self.modes} does not fit t: needs modes <= (nt + time_padding)//2 + 1 = "
-                f"{padded_nt // 2 + 1}"
-            )
 
     def reset_parameters(self) -> None:
         """Draw all weights anew, as the authors initialise them.

@@ -19,7 +19,22 @@ from torch import nn
 
 from pinowave.models.errors import PINOError, require_int
 
-__all__ = ["FourierLayer", "SpectralConv2d", "truncated_rfft"]
+__all__ = ["FourierLayer", "SpectralConv2d", "check_modes_fit", "truncated_rfft"]
+
+
+def check_modes_fit(
+    modes: int, nx: int, nt: int, *, who: str = "", x_axis: str = "nx", t_axis: str = "nt"
+) -> None:
+    """Raise ``PINOError`` unless a ``nx`` x ``nt`` (padded) grid holds ``modes`` per axis.
+
+    The x axis holds ``2 * modes`` distinct wavenumbers only if ``2 * modes <= nx``; the
+    ``rfft`` along t has ``nt // 2 + 1`` frequencies. ``who`` prefixes the message, and
+    ``x_axis``, ``t_axis`` say how the caller's sizes make up ``nx`` and ``nt``.
+    """
+    if 2 * modes > nx:
+        raise PINOError(f"{who}modes={modes} does not fit x: needs 2*modes={2 * modes} <= {x_axis} = {nx}")
+    if modes > nt // 2 + 1:
+        raise PINOError(f"{who}modes={modes} does not fit t: needs modes <= {t_axis}//2 + 1 = {nt // 2 + 1}")
 
 
 class _TruncatedRFFT(torch.autograd.Function):
@@ -160,21 +175,8 @@ class SpectralConv2d(nn.Module):
             nn.init.uniform_(weight, 0.0, 1.0 / self.width**2)
 
     def check_grid(self, nx: int, nt: int) -> None:
-        """Raise ``PINOError`` unless a ``nx`` x ``nt`` grid holds the kept modes.
-
-        The x axis holds ``2 * modes`` distinct wavenumbers only if ``2 * modes <= nx``; the
-        ``rfft`` along t has ``nt // 2 + 1`` frequencies.
-        """
-        if 2 * self.modes > nx:
-            raise PINOError(
-                f"modes={self.modes} needs 2*modes={2 * self.modes} x-modes but the (padded) x axis "
-                f"has {nx} points"
-            )
-        if self.modes > nt // 2 + 1:
-            raise PINOError(
-                f"modes={self.modes} exceeds the {nt // 2 + 1} t-frequencies of the (padded) "
-                f"t axis with {nt} points (nt//2 + 1)"
-            )
+        """Raise ``PINOError`` unless a ``nx`` x ``nt`` grid holds the kept modes (:func:`check_modes_fit`)."""
+        check_modes_fit(self.modes, nx, nt)
 
     def forward(
         self, latent: torch.Tensor, bias: torch.Tensor | None = None

@@ -36,8 +36,8 @@ from pathlib import Path
 from typing import Any
 
 import optuna
-import yaml
 
+from pinowave.configs import read_yaml_file
 from pinowave.tuning.errors import StudyFileError
 
 ParamValue = None | bool | int | float | str
@@ -263,18 +263,7 @@ def load_study_spec(
     """
     path = Path(path)
     where = str(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise StudyFileError(f"{where}: study file not found") from None
-    except OSError as error:
-        raise StudyFileError(f"{where}: cannot read study file ({error.strerror})") from None
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as error:
-        mark = getattr(error, "problem_mark", None)
-        line = f" (line {mark.line + 1})" if mark is not None else ""
-        raise StudyFileError(f"{where}: not valid YAML{line}") from None
+    raw = read_yaml_file(path, StudyFileError, "study file")
     if not isinstance(raw, dict):
         raise StudyFileError(f"{where}: expected a mapping of study settings, got {_kind(raw)}")
     unknown = sorted(set(raw) - _TOP_LEVEL_KEYS)
