@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import collections
+import io
 import json
 import math
+import re
 from pathlib import Path
 
 import h5py
@@ -596,3 +598,18 @@ def test_sigterm_stops_the_workers_keeps_the_partial_file_and_resumes_exactly(tm
     assert not alive, [Path(f"/proc/{pid}/cmdline").read_bytes()[:120] for pid in alive]
     subprocess.run([*command, "--out", str(out)], check=True, capture_output=True, timeout=600)
     assert_same_h5_content(reference, out)
+
+
+def test_a_log_file_gets_plain_progress_lines():
+    from rich.console import Console
+
+    from pinowave.data.generate import _ProgressLines
+
+    log = io.StringIO()
+    lines = _ProgressLines(Console(file=log), total=4, resumed=1, interval=3600.0)
+    lines.update(2)  # within the interval: nothing yet
+    lines.update(4)  # the end: always
+    assert re.fullmatch(r"pinowave generate: 4 of 4 samples after \d+ s\n", log.getvalue())
+    frequent = _ProgressLines(Console(file=log), total=4, resumed=1, interval=0.0)
+    frequent.update(2)
+    assert re.search(r"2 of 4 samples after \d+ s, about \d+ s left\n$", log.getvalue())

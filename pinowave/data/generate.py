@@ -729,6 +729,7 @@ def generate_dataset(
                 jobs.append(pending)
         with Progress(*columns, console=console, disable=not progress, transient=False) as bar:
             task = bar.add_task("generate", total=len(samples), completed=n_resumed)
+            log_progress = _ProgressLines(console, len(samples), n_resumed) if progress else None
 
             def save(result: _BatchResult) -> None:
                 # drop first: a crash before the write resumes with exactly the survivors,
@@ -738,6 +739,8 @@ def generate_dataset(
                 if result.kept:
                     writer.write([s.index for s in result.kept], **result.fields)
                 bar.update(task, completed=writer.n_written + len(writer.dropped))
+                if log_progress is not None:
+                    log_progress.update(writer.n_written + len(writer.dropped))
 
             if workers == 1:
                 threads_before = torch.get_num_threads()
@@ -774,6 +777,31 @@ def generate_dataset(
             soft_wrap=True,
         )
     return GenerationReport(path, len(samples), n_written, n_resumed, dropped, elapsed)
+
+
+class _ProgressLines:
+    """Plain progress lines for a log file, where rich draws no live bar.
+
+    On a terminal the bar shows progress and this prints nothing; redirected to a file
+    (``nohup ... > gen.log``), one line at most every ``interval`` seconds and one at the end.
+    """
+
+    def __init__(self, console, total: int, resumed: int, interval: float = 60.0) -> None:
+        self.console, self.total, self.resumed, self.interval = console, total, resumed, interval
+        self.started = self.last = time.perf_counter()
+
+    def update(self, done: int) -> None:
+        if self.console.is_terminal:
+            return
+        now = time.perf_counter()
+        if now - self.last < self.interval and done < self.total:
+            return
+        self.last = now
+        elapsed, new = now - self.started, done - self.resumed
+        remaining = f", about {elapsed / new * (self.total - done):.0f} s left" if 0 < new and done < self.total else ""
+        self.console.print(
+            f"pinowave generate: {done} of {self.total} samples after {elapsed:.0f} s{remaining}", soft_wrap=True
+        )
 
 
 def _split_counts(samples: Sequence[PlannedSample], dropped_indices: set[int]) -> str:
