@@ -115,8 +115,9 @@ def _create_file(file: h5py.File, layout: StoreLayout) -> None:
         else:
             # Every chunk gets its place when the file is created, none when a sample is
             # written: a run killed mid-sample then leaves no orphaned chunk behind, and a
-            # resumed file equals an uninterrupted one byte for byte. No fill value is
-            # written, so the file stays sparse until the samples arrive.
+            # resumed file equals an uninterrupted one byte for byte. The file therefore
+            # takes its whole size on disk when it is created (du: 4.1 of 4.1 GB for the
+            # paper design a minute in), which the free-space check asks for up front.
             allocate_early = h5py.h5p.create(h5py.h5p.DATASET_CREATE)
             allocate_early.set_alloc_time(h5py.h5d.ALLOC_TIME_EARLY)
             dataset = file.create_dataset(
