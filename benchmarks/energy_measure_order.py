@@ -12,6 +12,10 @@ is the measure's; one that settles is the run's.
 
     python benchmarks/energy_measure_order.py --data data/paper.h5
     python benchmarks/energy_measure_order.py --data data/paper.h5 --orders 8 10 12 14 --controls 4
+    python benchmarks/energy_measure_order.py --data data/paper.h5 --orders 14 --worst 8 --controls 0 --set physics.order=6
+
+With ``--set`` the reruns change generator settings (HOSM order, dtype, time step), to tell
+which one the drift of the samples that really drift comes from.
 
 The last line printed is ``SUMMARY {json}``.
 """
@@ -25,6 +29,7 @@ import time
 
 import numpy as np
 import torch
+import yaml
 
 
 def main() -> None:
@@ -34,6 +39,11 @@ def main() -> None:
     parser.add_argument("--orders", type=int, nargs="+", default=[8, 10, 12, 14])
     parser.add_argument("--controls", type=int, default=4, help="level-0 samples below the threshold, for comparison")
     parser.add_argument("--limit", type=int, default=0, help="rerun at most this many flagged samples (0: all)")
+    parser.add_argument("--worst", type=int, default=0, help="rerun only the flagged samples of largest stored drift")
+    parser.add_argument(
+        "--set", nargs="+", default=[], metavar="KEY=VALUE",
+        help="rerun with generator settings changed, e.g. physics.order=6 dtype=float64 physics.dt=0.05",
+    )
     parser.add_argument("--threads", type=int, default=None)
     args = parser.parse_args()
 
@@ -51,12 +61,22 @@ def main() -> None:
     store = WaveStore(args.data)
     if store.generator_config is None or store.stabilization_level is None:
         raise SystemExit(f"{args.data}: not a generated file with a stabilisation record")
-    config = GenerationConfig.from_dict(store.generator_config)
+    settings = json.loads(json.dumps(store.generator_config))
+    for assignment in args.set:
+        key, _, value = assignment.partition("=")
+        *parents, leaf = key.split(".")
+        section = settings
+        for parent in parents:
+            section = section.setdefault(parent, {})
+        section[leaf] = yaml.safe_load(value)
+    config = GenerationConfig.from_dict(settings)
     planned = {(s.peak_wavelength, s.steepness, s.seed): s for s in plan_samples(config)}
     meta = store.metadata
     level, drift = store.stabilization_level, store.energy_drift
     untouched = np.flatnonzero(level == 0)
     flagged = untouched[drift[untouched] > args.threshold]
+    if args.worst:
+        flagged = np.sort(flagged[np.argsort(drift[flagged])[::-1][: args.worst]])
     if args.limit:
         flagged = flagged[: args.limit]
     calm = untouched[drift[untouched] <= args.threshold]
@@ -64,7 +84,8 @@ def main() -> None:
     chosen = sorted(set(flagged.tolist()) | set(np.asarray(controls).tolist()))
     print(
         f"{args.data}: {untouched.size} untouched samples, {flagged.size} with drift > {args.threshold:g} "
-        f"(order {ENERGY_SERIES_ORDER}), {len(chosen) - flagged.size} controls; orders {args.orders}",
+        f"(order {ENERGY_SERIES_ORDER}), {len(chosen) - flagged.size} controls; orders {args.orders}"
+        + (f"; rerun with {' '.join(args.set)}" if args.set else ""),
         flush=True,
     )
     by_wavelength: dict[float, list[int]] = collections.defaultdict(list)
@@ -116,7 +137,8 @@ def main() -> None:
         if rerun
         else f"no flagged samples ({elapsed:.0f} s)"
     )
-    print("SUMMARY " + json.dumps({"data": args.data, "threshold": args.threshold, "orders": args.orders, "rows": rows}))
+    summary = {"data": args.data, "threshold": args.threshold, "orders": args.orders, "set": args.set, "rows": rows}
+    print("SUMMARY " + json.dumps(summary))
 
 
 if __name__ == "__main__":

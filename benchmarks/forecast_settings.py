@@ -6,9 +6,10 @@ With a trained buoy model and a wave store with a recorded future (e.g. the CPU 
 1. the reconstruction's SSP(eta) over the central x region per time of the window, and
 2. the forecast SSP inside the predictable zone at 5, 30, 60 and 90 s for 40 test samples
    (a fixed random subset), for several state times (with the share of the sensors' zone
-   that the trust bound keeps) and for several propagation resolutions.
+   that the trust bound keeps), for several propagation resolutions and HOSM orders.
 
     python benchmarks/forecast_settings.py --model checkpoints/<run>/best-008.ckpt --data data/paper.h5
+    python benchmarks/forecast_settings.py --model ... --rows order     # HOSM order M = 4, 3, 2, 1
 
 docs/forecast.md, "Which snapshot to propagate" and "Resolution of the propagation", reports
 its figures (the resolution rows there were measured before the zone gained its trust bound,
@@ -30,6 +31,10 @@ def main() -> None:
     parser.add_argument("--model", required=True)
     parser.add_argument("--data", default="data/paper.h5")
     parser.add_argument("--samples", type=int, default=40)
+    parser.add_argument(
+        "--rows", nargs="+", choices=["state", "resolution", "order"], default=["state", "resolution"],
+        help="which comparisons to run: state times, propagation resolutions, HOSM orders",
+    )
     args = parser.parse_args()
 
     from pinowave.metrics import ssp
@@ -77,14 +82,19 @@ def main() -> None:
         print(f"{label:44s} {elapsed:5.2f} s/sample, zone share {share:.2f} | {cells}", flush=True)
 
     fast = {"max_wavenumber": 2 * k_model, "time_step": float(data.dt)}
-    for fraction in (0.96, 0.86, 0.8, 0.75, 0.7, 0.6):
-        state = int(round(fraction * (nt - 1)))
-        score(f"state t = {t[state]:.1f} s, default resolution", state=state, **fast)
-    score("all modes, solver's step")
-    score("all modes, record's step", time_step=float(data.dt))
-    score("k <= 1.5 k_model, record's step", max_wavenumber=1.5 * k_model, time_step=float(data.dt))
-    score("k <= 2 k_model, record's step (default)", **fast)
-    score("linear", order=1, **fast)
+    if "state" in args.rows:
+        for fraction in (0.96, 0.86, 0.8, 0.75, 0.7, 0.6):
+            state = int(round(fraction * (nt - 1)))
+            score(f"state t = {t[state]:.1f} s, default resolution", state=state, **fast)
+    if "resolution" in args.rows:
+        score("all modes, solver's step")
+        score("all modes, record's step", time_step=float(data.dt))
+        score("k <= 1.5 k_model, record's step", max_wavenumber=1.5 * k_model, time_step=float(data.dt))
+        score("k <= 2 k_model, record's step (default)", **fast)
+        score("linear", order=1, **fast)
+    if "order" in args.rows:
+        for order in (4, 3, 2, 1):
+            score(f"HOSM order M = {order}, default state and resolution", order=order, **fast)
 
 
 if __name__ == "__main__":
