@@ -9,8 +9,10 @@ See ``docs/tuning.md``. The command line is :mod:`pinowave.tuning.cli` (``pinowa
 - :mod:`~pinowave.tuning.liveness`: heartbeats, dead workers, reruns;
 - :mod:`~pinowave.tuning.worker`: the trial loop of one worker process;
 - :mod:`~pinowave.tuning.training`: checks against the training config, the objective;
-- :mod:`~pinowave.tuning.runs`: the MLflow parent run and the child runs of the trials;
 - :mod:`~pinowave.tuning.report`: the study as paper Table A1, with the paper's numbers.
+
+The MLflow side (the parent run and the child runs of the trials) is
+:mod:`pinowave.tracking.studies`.
 """
 
 from pinowave.tuning.errors import StorageError, StudyFileError, TuningError

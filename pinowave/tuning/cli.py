@@ -33,9 +33,9 @@ from types import FrameType
 import optuna
 from mlflow.exceptions import MlflowException
 
+from pinowave.tracking.studies import StudyRuns, TrackingError, absolute_tracking_uri
 from pinowave.tuning.errors import StorageError, TuningError
 from pinowave.tuning.report import build_report, packaged_paper_table, print_report, write_report
-from pinowave.tuning.runs import StudyRuns, TrackingError, absolute_tracking_uri
 from pinowave.tuning.spec import StudySpec, load_study_spec
 from pinowave.tuning.storage import default_storage, is_database_url, open_storage, redact
 from pinowave.tuning.study import (
@@ -49,6 +49,8 @@ from pinowave.tuning.study import (
 
 log = logging.getLogger("pinowave.tuning")
 
+# What a user can fix: printed as one line, exit status 2 (MLflow's side is tracking's error).
+USER_ERRORS = (TuningError, TrackingError)
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
 # How long the launcher waits for interrupted workers to queue their trials again.
@@ -134,7 +136,14 @@ def open_session(args: argparse.Namespace) -> Session:
     def create_parent_run(study: optuna.Study) -> None:
         if runs is not None:
             study.set_user_attr(TRACKING_URI_ATTR, runs.tracking_uri)
-        parent = runs.create_parent(spec, storage_url) if runs is not None else None
+        parent = None
+        if runs is not None:
+            tags = {
+                "optuna.storage": redact(storage_url),
+                "optuna.sampler": spec.sampler.name,
+                "optuna.direction": spec.objective.direction,
+            }
+            parent = runs.create_parent(spec.study_name, spec.to_dict(), tags)
         study.set_user_attr(PARENT_RUN_ATTR, parent)
 
     try:
@@ -157,7 +166,7 @@ def sweep_main(argv: Sequence[str] | None = None) -> int:
     with _interrupt_on_sigterm():
         try:
             session = open_session(args)
-        except TuningError as error:
+        except USER_ERRORS as error:
             return _error("pinowave sweep", str(error))
         except KeyboardInterrupt:
             return EXIT_INTERRUPTED
@@ -196,7 +205,7 @@ def worker_main(argv: Sequence[str] | None = None) -> int:
     with _interrupt_on_sigterm():
         try:
             return _work(open_session(args))
-        except TuningError as error:
+        except USER_ERRORS as error:
             return _error("pinowave sweep worker", str(error))
         except KeyboardInterrupt:
             return EXIT_INTERRUPTED
@@ -228,7 +237,7 @@ def _work(session: Session) -> int:
     except UnexpectedTrialError as error:
         log.error("%s; this worker stops (rerun with --retry-failed once fixed)", error)
         return 1
-    except TuningError as error:
+    except USER_ERRORS as error:
         return _error("pinowave sweep", str(error))
     log.info("worker %d ran trials %s", os.getpid(), summary.trials)
     return 0
@@ -356,7 +365,7 @@ def report_main(argv: Sequence[str] | None = None) -> int:
         study, storage_url = _open_reported_study(args.study, args.storage)
         report = build_report(study, args.paper_table)
         paths = write_report(report, args.out / study.study_name, args.paper_table)
-    except TuningError as error:
+    except USER_ERRORS as error:
         return _error("pinowave sweep-report", str(error))
     print_report(report)
     for path in paths:

@@ -32,14 +32,11 @@ import optuna
 from optuna.exceptions import UpdateFinishedTrialError
 from optuna.trial import FrozenTrial, TrialState
 
+from pinowave.tracking.studies import FAILURE_KIND_ATTR, FAILURE_REASON_ATTR
 from pinowave.tuning.spec import ResilienceSpec
 
 WORKER_ATTR = "worker"  # user attr: the WorkerIdentity of the process running the trial
 HEARTBEAT_ATTR = "pinowave:heartbeat"  # system attr: time.time() of the last heartbeat
-FAILURE_KIND_ATTR = (
-    "failure_kind"  # user attr: config | out_of_memory | diverged | interrupted | error
-)
-FAILURE_REASON_ATTR = "failure_reason"  # user attr: one line
 RETRY_OF_ATTR = "retry_of"  # user attr of a re-queued trial: number of the trial it reruns
 RETRY_HISTORY_ATTR = "retry_history"  # user attr of a re-queued trial: all earlier attempts
 

@@ -28,12 +28,12 @@ from typing import Any
 import optuna
 from optuna.trial import FrozenTrial, TrialState
 
+from pinowave.tracking.studies import FAILURE_KIND_ATTR, FAILURE_REASON_ATTR, N_WEIGHTS
 from pinowave.tuning.errors import TuningError
-from pinowave.tuning.liveness import FAILURE_KIND_ATTR, FAILURE_REASON_ATTR
 from pinowave.tuning.study import final_trials, stored_spec
 
 # Trial user attrs written by the objective (pinowave.tuning.training) that the table shows.
-N_WEIGHTS, EPOCHS = "n_weights", "epochs"
+EPOCHS = "epochs"
 METRICS = ("loss_train", "loss_val", "ssp_train", "ssp_val", "ssp_val_variance")
 RESULT_ATTRS = (N_WEIGHTS, EPOCHS, *METRICS)
 TEST_METRICS = ("ssp_test", "ssp_phis_test")

@@ -23,6 +23,7 @@ from lightning.pytorch import Callback, LightningModule, Trainer
 from optuna_integration import PyTorchLightningPruningCallback
 
 from pinowave.tracking.settings import resolve_tracking_uri
+from pinowave.tracking.studies import MLFLOW_RUN_ATTR, trial_run_name, trial_tags
 from pinowave.training.cli import PinowaveCLI, one_line
 from pinowave.training.errors import TrainingConfigError
 from pinowave.tuning.errors import StudyFileError
@@ -34,7 +35,6 @@ from pinowave.tuning.objective import (
     check_finite,
 )
 from pinowave.tuning.report import EPOCHS, N_WEIGHTS
-from pinowave.tuning.runs import MLFLOW_RUN_ATTR, trial_run_name, trial_tags
 from pinowave.tuning.spec import ParamValue, StudySpec, check_config_keys, flatten_keys
 
 # objective.metric -> (what Lightning logs per validation epoch, FitResult metric at the best epoch)

@@ -11,7 +11,9 @@ value and model URI as tags. When the study is complete, the best trial's parame
 params of the parent and its model is copied into the parent's artifacts (``best_model``).
 
 Only the client API is used (no fluent ``mlflow.start_run``), so nothing here depends on or
-disturbs the active run of the training code in the same process.
+disturbs the active run of the training code in the same process. The study itself is
+``pinowave.tuning``'s; this module reads its trials (Optuna's ``FrozenTrial``) and the user
+attributes named below, and imports nothing of the tuning layer.
 """
 
 from __future__ import annotations
@@ -29,17 +31,17 @@ from mlflow.exceptions import MlflowException
 from mlflow.tracking import MlflowClient
 from optuna.trial import FrozenTrial, TrialState
 
-from pinowave.errors import first_line
+from pinowave.errors import PinowaveError, first_line
 from pinowave.tracking.logger import flatten_config
 from pinowave.tracking.models import MODEL_ARTIFACT_PATH
 from pinowave.tracking.settings import create_experiment
-from pinowave.tuning.errors import TuningError
-from pinowave.tuning.liveness import FAILURE_KIND_ATTR, FAILURE_REASON_ATTR
-from pinowave.tuning.report import N_WEIGHTS
-from pinowave.tuning.spec import StudySpec
-from pinowave.tuning.storage import redact
 
 log = logging.getLogger("pinowave.tuning")
+
+# Trial user attributes that the tuning layer writes and the runs show.
+FAILURE_KIND_ATTR = "failure_kind"  # config | out_of_memory | diverged | interrupted | error
+FAILURE_REASON_ATTR = "failure_reason"  # one line
+N_WEIGHTS = "n_weights"
 
 STUDY_TAG = "optuna.study_name"
 TRIAL_TAG = "optuna.trial_number"
@@ -55,7 +57,7 @@ _RUN_STATUS = {
 }
 
 
-class TrackingError(TuningError):
+class TrackingError(PinowaveError):
     """The MLflow tracking store cannot be reached or refuses a run."""
 
 
@@ -93,20 +95,20 @@ class StudyRuns:
 
     # -- the parent run -------------------------------------------------------------------------
 
-    def create_parent(self, spec: StudySpec, storage: str) -> str:
-        """Create the parent run of a study; returns its id."""
+    def create_parent(self, study_name: str, settings: dict, tags: dict[str, str]) -> str:
+        """Create the parent run of a study; returns its id.
+
+        Args:
+            study_name: The study's name (the run's name).
+            settings: The study file's settings, logged as params ``study.<key>``.
+            tags: More tags (storage, sampler, direction), with secrets already redacted.
+        """
         run = self.client.create_run(
             self.experiment_id(),
-            run_name=spec.study_name,
-            tags={
-                STUDY_TAG: spec.study_name,
-                ROLE_TAG: "study",
-                "optuna.storage": redact(storage),
-                "optuna.sampler": spec.sampler.name,
-                "optuna.direction": spec.objective.direction,
-            },
+            run_name=study_name,
+            tags={STUDY_TAG: study_name, ROLE_TAG: "study", **tags},
         )
-        params = [Param(k, v[:6000]) for k, v in flatten_config({"study": spec.to_dict()}).items()]
+        params = [Param(k, v[:6000]) for k, v in flatten_config({"study": settings}).items()]
         for start in range(0, len(params), _BATCH):  # MLflow takes 100 params per call
             self._log_batch(run.info.run_id, params=params[start : start + _BATCH])
         return run.info.run_id
