@@ -269,3 +269,12 @@ def test_a_sqlite_store_keeps_its_artifacts_beside_it_whatever_the_working_folde
     assert run.info.artifact_uri.startswith((store_folder / "mlruns" / "tests").as_uri())
     assert any((store_folder / "mlruns" / "tests").rglob("config.yaml"))
     assert not (elsewhere / "mlruns").exists()
+
+
+def test_study_runs_turn_mlflow_failures_into_one_line(tmp_path):
+    from pinowave.tracking.studies import StudyRuns, TrackingError
+
+    runs = StudyRuns(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    with pytest.raises(TrackingError, match=r"^MLflow sqlite:///.*: cannot reopen the parent run \(") as failure:
+        runs.mark_running("0" * 32)
+    assert "\n" not in str(failure.value)

@@ -18,6 +18,7 @@ attributes named below, and imports nothing of the tuning layer.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import tempfile
@@ -61,6 +62,23 @@ class TrackingError(PinowaveError):
     """The MLflow tracking store cannot be reached or refuses a run."""
 
 
+def _tracked(action: str):
+    """Turn MLflow's errors in a ``StudyRuns`` method into one-line :class:`TrackingError`,
+    so that callers handle the tracking store without importing MLflow."""
+
+    def wrap(method):
+        @functools.wraps(method)
+        def call(self, *args, **kwargs):
+            try:
+                return method(self, *args, **kwargs)
+            except MlflowException as error:
+                raise TrackingError(f"MLflow {self.tracking_uri}: cannot {action} ({first_line(error.message)})") from None
+
+        return call
+
+    return wrap
+
+
 class StudyRuns:
     """Parent and child runs of one study in one MLflow experiment.
 
@@ -95,6 +113,7 @@ class StudyRuns:
 
     # -- the parent run -------------------------------------------------------------------------
 
+    @_tracked("create the study's parent run")
     def create_parent(self, study_name: str, settings: dict, tags: dict[str, str]) -> str:
         """Create the parent run of a study; returns its id.
 
@@ -113,10 +132,12 @@ class StudyRuns:
             self._log_batch(run.info.run_id, params=params[start : start + _BATCH])
         return run.info.run_id
 
+    @_tracked("reopen the parent run")
     def mark_running(self, parent_run_id: str) -> None:
         """Reopen the parent run when a worker (re)starts on the study."""
         self.client.update_run(parent_run_id, status=RunStatus.to_string(RunStatus.RUNNING))
 
+    @_tracked("close the parent run")
     def close_parent(self, parent_run_id: str, study: optuna.Study, complete: bool) -> None:
         """Close the parent run: ``FINISHED`` once every trial is done, else ``KILLED``.
 
@@ -130,6 +151,7 @@ class StudyRuns:
         status = RunStatus.FINISHED if complete else RunStatus.KILLED
         self.client.set_terminated(parent_run_id, RunStatus.to_string(status))
 
+    @_tracked("register the best trial's model")
     def register_best_model(self, study: optuna.Study, name: str) -> str | None:
         """Register the LoggedModel of the study's best trial under ``name``; returns the new
         version, None if the best trial logged no model."""
@@ -155,6 +177,7 @@ class StudyRuns:
         )
         return str(version.version)
 
+    @_tracked("attach files to the parent run")
     def log_artifacts(self, parent_run_id: str, paths: Iterable[Path], folder: str) -> None:
         """Attach files (the report) to the parent run under ``folder``."""
         for path in paths:
@@ -162,6 +185,7 @@ class StudyRuns:
 
     # -- after each trial -----------------------------------------------------------------------
 
+    @_tracked("record the trial")
     def record_trial(self, parent_run_id: str, study: optuna.Study, trial: FrozenTrial) -> None:
         """Bring the trial's child run and the parent's summary up to date."""
         child = trial.user_attrs.get(MLFLOW_RUN_ATTR) or self._find_child(

@@ -31,7 +31,6 @@ from pathlib import Path
 from types import FrameType
 
 import optuna
-from mlflow.exceptions import MlflowException
 
 from pinowave.tracking.studies import StudyRuns, TrackingError, absolute_tracking_uri
 from pinowave.tuning.errors import StorageError, TuningError
@@ -146,12 +145,7 @@ def open_session(args: argparse.Namespace) -> Session:
             parent = runs.create_parent(spec.study_name, spec.to_dict(), tags)
         study.set_user_attr(PARENT_RUN_ATTR, parent)
 
-    try:
-        study = open_study(spec, storage, on_create=create_parent_run)
-    except MlflowException as error:
-        raise TrackingError(
-            f"MLflow: cannot create the study's parent run ({error.message})"
-        ) from None
+    study = open_study(spec, storage, on_create=create_parent_run)
     return Session(spec, storage_url, storage, study, runs, study.user_attrs.get(PARENT_RUN_ATTR))
 
 
@@ -183,8 +177,8 @@ def sweep_main(argv: Sequence[str] | None = None) -> int:
         if session.runs is not None and session.parent_run_id:
             try:
                 session.runs.mark_running(session.parent_run_id)
-            except MlflowException as error:
-                log.warning("MLflow: cannot reopen the parent run: %s", error.message)
+            except TrackingError as error:
+                log.warning("%s", error)
         try:
             if args.workers == 1:
                 status = _work(session)
@@ -221,9 +215,9 @@ def _work(session: Session) -> int:
             return
         try:
             session.runs.record_trial(session.parent_run_id, study, trial)
-        except MlflowException as error:
+        except TrackingError as error:
             # The study matters more than its bookkeeping; the report can be logged later.
-            log.warning("trial %d: MLflow bookkeeping failed: %s", trial.number, error.message)
+            log.warning("trial %d: %s", trial.number, error)
 
     try:
         summary = run_worker(
@@ -307,8 +301,8 @@ def _register_best(session: Session, name: str | None) -> None:
         return
     try:
         version = session.runs.register_best_model(session.study, name)
-    except MlflowException as error:
-        log.warning("MLflow: cannot register the best model as %s: %s", name, error.message)
+    except TrackingError as error:
+        log.warning("%s, as %s", error, name)
         return
     if version is not None:
         log.info("registered the best trial's model as models:/%s/%s", name, version)
@@ -327,8 +321,8 @@ def _finish(session: Session, register_as: str | None = None) -> None:
                     paths = write_report(report, Path(folder) / session.spec.study_name)
                     session.runs.log_artifacts(session.parent_run_id, paths, folder="report")
             session.runs.close_parent(session.parent_run_id, session.study, progress.complete)
-        except MlflowException as error:
-            log.warning("MLflow: cannot close the parent run: %s", error.message)
+        except TrackingError as error:
+            log.warning("%s", error)
         if progress.complete:
             _register_best(session, register_as)
     print_report(report)
@@ -379,8 +373,8 @@ def report_main(argv: Sequence[str] | None = None) -> int:
             runs = StudyRuns(tracking_uri)
             runs.log_artifacts(parent, paths, folder="report")
             print(f"attached to MLflow run {parent} ({tracking_uri}) under report/")
-        except MlflowException as error:
-            log.warning("MLflow: cannot attach the report to run %s: %s", parent, error.message)
+        except TrackingError as error:
+            log.warning("run %s: %s", parent, error)
     return 0
 
 
