@@ -265,6 +265,7 @@ def stream(
     if fields:
         growing["eta"] = ((x.size, n_lead), np.float32, "m", "forecast elevation over x")
     growing[_COMMIT] = ((), np.float64, "s", "time of the window's last sample after the record start")
+    from pinowave.tracking.forecasts import StreamRun, start_stream_run
 
     done, run_id = 0, None
     part = out_path.with_name(out_path.name + ".part")
@@ -273,10 +274,10 @@ def stream(
         done, run_id = _recover(out_path, part, settings, growing, expected_ends)
     else:
         if experiment is not None:
-            run_id = _start_run(tracking_uri, experiment, settings)
+            run_id = start_stream_run(tracking_uri, experiment, settings)
         _create(part, settings, static, growing, record.start, run_id)
     try:
-        tracker = _Tracker(tracking_uri, run_id) if run_id else None
+        tracker = StreamRun(tracking_uri, run_id) if run_id else None
     except BaseException:
         part.unlink(missing_ok=True)  # the stream file at out_path stays as it was
         raise
@@ -591,67 +592,6 @@ class _Progress:
 
     def __exit__(self, *exc_info):
         return self._bar.__exit__(*exc_info)
-
-
-def _start_run(tracking_uri: str | None, experiment: str, settings: dict) -> str:
-    from mlflow import MlflowClient
-    from mlflow.entities import Param
-
-    from pinowave.tracking.settings import check_tracking_server, model_training_experiment, resolve_tracking_uri
-
-    uri = resolve_tracking_uri(tracking_uri)
-    check_tracking_server(uri)
-    client = MlflowClient(uri)
-    experiment_id = model_training_experiment(client, experiment)
-    run = client.create_run(experiment_id, run_name="stream", tags={"pinowave.kind": "stream"})
-    client.log_batch(run.info.run_id, params=[Param(k, str(v)[:6000]) for k, v in settings.items()])
-    return run.info.run_id
-
-
-class _Tracker:
-    """MLflow metrics of a stream's updates (tracking/forecasts.py has the finished-run kind)."""
-
-    def __init__(self, tracking_uri: str | None, run_id: str) -> None:
-        from mlflow import MlflowClient
-
-        from pinowave.tracking.settings import check_tracking_server, resolve_tracking_uri
-
-        uri = resolve_tracking_uri(tracking_uri)
-        check_tracking_server(uri)  # a resumed stream's server may be gone: seconds, not minutes
-        self._client = MlflowClient(uri)
-        self._run_id = run_id
-        self._client.update_run(run_id, status="RUNNING")
-
-    def stop(self, error: BaseException) -> None:
-        """Close the run of a stream that stopped early: KILLED when interrupted, else FAILED
-        (a rerun resumes the stream and sets it RUNNING again)."""
-        status = "KILLED" if isinstance(error, KeyboardInterrupt) else "FAILED"
-        try:
-            self._client.set_terminated(self._run_id, status=status)
-        except Exception:  # noqa: BLE001 - the error being raised is the one to report
-            pass
-
-    def update(self, update: int, row: dict) -> None:
-        from mlflow.entities import Metric
-
-        now = int(clock.time() * 1000)
-        metrics = [Metric("stream/latency_s", row["reconstruction_s"] + row["propagation_s"], now, update)]
-        if math.isfinite(row["ssp"]):
-            metrics.append(Metric("stream/ssp", row["ssp"], now, update))
-        self._client.log_batch(self._run_id, metrics=metrics)
-
-    def finish(self, skill: dict[str, np.ndarray]) -> None:
-        from mlflow.entities import Metric
-
-        now = int(clock.time() * 1000)
-        metrics = [
-            Metric("stream/ssp_lead", float(value), now, int(round(lead)))
-            for lead, value in zip(skill["lead_s"], skill["ssp"])
-            if math.isfinite(value)
-        ]
-        if metrics:
-            self._client.log_batch(self._run_id, metrics=metrics)
-        self._client.set_terminated(self._run_id, status="FINISHED")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
