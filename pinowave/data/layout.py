@@ -31,9 +31,6 @@ READABLE_SCHEMA_VERSIONS: tuple[int, ...] = (1, 2)
 (``buoy_valid``, ``window_start``); a version-1 file is a version-2 file without them."""
 
 
-GRAVITY_ATTRIBUTE: float = 9.81
-
-
 SPLIT_CODES: dict[str, int] = {"train": 0, "val": 1, "test": 2}
 """Split names and their codes in the ``split`` variable."""
 

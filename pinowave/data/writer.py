@@ -25,7 +25,6 @@ from pinowave.data.layout import (
     FIELD_DTYPES,
     FIELD_FILL,
     FIELD_INFO,
-    GRAVITY_ATTRIBUTE,
     METADATA_DTYPES,
     PROGRESS_GROUP,
     SCHEMA_VERSION,
@@ -46,6 +45,7 @@ from pinowave.data.output_files import (
     write_failure,
 )
 from pinowave.data.reader import open_hdf5, read_layout
+from pinowave.physics.constants import GRAVITY
 
 _PENDING, _WRITTEN, _DROPPED = 0, 1, 2
 
@@ -137,7 +137,7 @@ def _create_file(file: h5py.File, layout: StoreLayout) -> None:
     file.attrs["pinowave_schema"] = np.int64(SCHEMA_VERSION)
     file.attrs["pinowave_version"] = __version__
     file.attrs["depth"] = float(grid.depth)
-    file.attrs["gravity"] = GRAVITY_ATTRIBUTE
+    file.attrs["gravity"] = GRAVITY  # the simulator's, recorded for readers of the file
     file.attrs["source"] = layout.source
     if layout.generator_config is not None:
         file.attrs["generator_config"] = layout.generator_config
