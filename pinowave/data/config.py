@@ -28,7 +28,7 @@ from pinowave.configs import read_yaml_file
 from pinowave.errors import PinowaveError
 from pinowave.physics.constants import PhysicsInputError
 from pinowave.physics.hosm import TRUNCATIONS
-from pinowave.sensors import buoy_indices, snapshot_stride
+from pinowave.sensors import RadarInstrument, buoy_indices, snapshot_stride
 
 MIN_POINTS_PER_WAVELENGTH: float = 8.0
 """Fewest grid points per peak wavelength we accept (the spectrum then still has a resolved
@@ -208,24 +208,15 @@ class PhysicsConfig:
 
 
 @dataclass(frozen=True)
-class RadarConfig:
-    """Synthetic X-band radar (paper Eqs. 3-4); c1, c2 and the height are our choices.
+class RadarConfig(RadarInstrument):
+    """Synthetic X-band radar: the instrument's settings (:class:`RadarInstrument`; the
+    ``interval`` a multiple of ``grid.dt_out``) and whether to generate it.
 
     Attributes:
         enabled: Whether radar snapshots (and the calibration buoy series) are generated.
-        antenna_height: Antenna height above still water [m].
-        c1: Tilt-modulation scale.
-        c2: Tilt-modulation offset.
-        interval: Rotation period between snapshots [s], a multiple of ``grid.dt_out``.
-        noise_std: Standard deviation of additive Gaussian intensity noise (0: none).
     """
 
     enabled: bool = True
-    antenna_height: float = 30.0
-    c1: float = 1.0
-    c2: float = 0.0
-    interval: float = 2.0
-    noise_std: float = 0.0
 
 
 @dataclass(frozen=True)

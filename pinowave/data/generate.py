@@ -217,14 +217,7 @@ def store_layout(config: GenerationConfig, samples: Sequence[PlannedSample]) -> 
     radar = None
     if radar_config.enabled:
         stride = snapshot_stride(grid_config.dt_out, radar_config.interval)
-        radar = RadarSettings(
-            t=t[::stride],
-            antenna_height=radar_config.antenna_height,
-            c1=radar_config.c1,
-            c2=radar_config.c2,
-            interval=radar_config.interval,
-            noise_std=radar_config.noise_std,
-        )
+        radar = RadarSettings(t=t[::stride], **radar_config.instrument())
     return StoreLayout(
         grid=Grid(x=np.arange(grid_config.saved_points) * grid_config.dx, t=t, depth=config.depth),
         metadata=SampleMetadata(

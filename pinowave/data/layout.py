@@ -10,6 +10,7 @@ refused with one line naming the field.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from collections.abc import Mapping, Sequence
@@ -19,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from pinowave.errors import PinowaveError
+from pinowave.sensors import RadarInstrument
 
 SCHEMA_VERSION: int = 2
 """Value of the root attribute ``pinowave_schema`` this module writes."""
@@ -173,24 +175,15 @@ class Grid:
 
 
 @dataclass(frozen=True)
-class RadarSettings:
-    """How the radar snapshots were taken.
+class RadarSettings(RadarInstrument):
+    """How a file's radar snapshots were taken: the instrument (:class:`RadarInstrument`,
+    stored as attributes ``radar_<name>``) and the snapshot times.
 
     Attributes:
         t: Snapshot times [s], shape ``(n_snapshots,)``.
-        antenna_height: Antenna height above still water [m].
-        c1: Tilt-modulation scale (calibration constant).
-        c2: Tilt-modulation offset (calibration constant).
-        interval: Rotation period between snapshots [s].
-        noise_std: Standard deviation of the additive intensity noise (0 if none or unknown).
     """
 
-    t: np.ndarray
-    antenna_height: float
-    c1: float
-    c2: float
-    interval: float
-    noise_std: float = 0.0
+    t: np.ndarray = dataclasses.field(kw_only=True)
 
 
 @dataclass(frozen=True)

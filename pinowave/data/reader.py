@@ -22,6 +22,7 @@ workers.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from collections.abc import Iterable, Sequence
@@ -51,6 +52,7 @@ from pinowave.data.layout import (
     validate_layout,
 )
 from pinowave.data.output_files import io_reason
+from pinowave.sensors import RadarInstrument
 
 
 def _field_group(file: h5py.File, names: tuple[str, ...], where: str, why: str) -> bool:
@@ -115,14 +117,12 @@ def read_layout(file: h5py.File, where: str) -> StoreLayout:
             raise StoreError(f"{where}: field 'calibration_eta' lacks its attribute 'x_index'")
         calibration_index = int(file["calibration_eta"].attrs["x_index"])
     if "radar_intensity" in file:
-        radar = RadarSettings(
-            t=np.asarray(_dataset(file, "t_radar", where)[()], dtype=np.float64),
-            antenna_height=float(_attribute(file, "radar_antenna_height", where)),
-            c1=float(_attribute(file, "radar_c1", where)),
-            c2=float(_attribute(file, "radar_c2", where)),
-            interval=float(_attribute(file, "radar_interval", where)),
-            noise_std=float(file.attrs.get("radar_noise_std", 0.0)),
-        )
+        # files written before the noise was recorded have none: 0
+        instrument = {"noise_std": 0.0} if "radar_noise_std" not in file.attrs else {}
+        for name in (item.name for item in dataclasses.fields(RadarInstrument)):
+            if name not in instrument:
+                instrument[name] = float(_attribute(file, f"radar_{name}", where))
+        radar = RadarSettings(t=np.asarray(_dataset(file, "t_radar", where)[()], dtype=np.float64), **instrument)
     has_eta = _field_group(file, ("eta", "phis"), where, "ground truth needs both eta and phis")
     t_future = None
     if _field_group(file, FUTURE_FIELDS, where, "the future record needs both"):

@@ -144,11 +144,8 @@ def _create_file(file: h5py.File, layout: StoreLayout) -> None:
     if layout.record_start is not None:
         file.attrs["record_start"] = layout.record_start
     if layout.radar is not None:
-        file.attrs["radar_antenna_height"] = float(layout.radar.antenna_height)
-        file.attrs["radar_c1"] = float(layout.radar.c1)
-        file.attrs["radar_c2"] = float(layout.radar.c2)
-        file.attrs["radar_interval"] = float(layout.radar.interval)
-        file.attrs["radar_noise_std"] = float(layout.radar.noise_std)
+        for name, value in layout.radar.instrument().items():
+            file.attrs[f"radar_{name}"] = value
 
 
 @dataclass
@@ -214,7 +211,7 @@ def _first_layout_difference(stored: StoreLayout, requested: StoreLayout) -> str
         ("record_start", stored.record_start, requested.record_start),
     ]
     if stored.radar is not None and requested.radar is not None:
-        for name in ("t", "antenna_height", "c1", "c2", "interval", "noise_std"):
+        for name in ("t", *stored.radar.instrument()):
             checks.append((f"radar.{name}", getattr(stored.radar, name), getattr(requested.radar, name)))
     for name in METADATA_DTYPES:
         checks.append((name, getattr(stored.metadata, name), getattr(requested.metadata, name)))

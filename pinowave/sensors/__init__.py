@@ -8,6 +8,7 @@ from pinowave.sensors.buoys import SensorInputError, buoy_indices, buoy_series
 from pinowave.sensors.radar import (
     DEFAULT_ANTENNA_HEIGHT,
     DEFAULT_INTERVAL,
+    RadarInstrument,
     nominal_incidence_angle,
     radar_intensity,
     radar_snapshots,
@@ -20,6 +21,7 @@ from pinowave.sensors.radar import (
 __all__ = [
     "DEFAULT_ANTENNA_HEIGHT",
     "DEFAULT_INTERVAL",
+    "RadarInstrument",
     "SensorInputError",
     "buoy_indices",
     "buoy_series",

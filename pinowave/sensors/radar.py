@@ -23,7 +23,9 @@ pinowave), are batched over leading dimensions and keep the dtype and device of 
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from dataclasses import dataclass
 
 import torch
 
@@ -34,6 +36,32 @@ DEFAULT_ANTENNA_HEIGHT: float = 30.0
 
 DEFAULT_INTERVAL: float = 2.0
 """Antenna rotation period Delta t_r [s] between two snapshots (paper Sec. II.C.1)."""
+
+
+@dataclass(frozen=True)
+class RadarInstrument:
+    """What the snapshots of an X-band radar depend on besides the sea (paper Eqs. 3-4).
+
+    Declared once: the generation config (``sensors.radar``) and the record of a file's
+    radar (attributes ``radar_<name>``) both hold these fields.
+
+    Attributes:
+        antenna_height: Antenna height above still water z_a [m].
+        c1: Tilt-modulation scale (calibration constant; the paper gives none: 1).
+        c2: Tilt-modulation offset (calibration constant; 0).
+        interval: Rotation period between snapshots [s].
+        noise_std: Standard deviation of additive Gaussian intensity noise (0: none).
+    """
+
+    antenna_height: float = DEFAULT_ANTENNA_HEIGHT
+    c1: float = 1.0
+    c2: float = 0.0
+    interval: float = DEFAULT_INTERVAL
+    noise_std: float = 0.0
+
+    def instrument(self) -> dict[str, float]:
+        """The instrument's fields alone (a subclass's own fields left out), by name."""
+        return {item.name: float(getattr(self, item.name)) for item in dataclasses.fields(RadarInstrument)}
 
 
 def snapshot_stride(dt: float, interval: float) -> int:
