@@ -111,7 +111,7 @@ def test_predict_split_all_covers_every_sample(store_path):
     [
         ({"case": "radar"}, StoreError, "field 'radar_intensity' is missing, needed for case 'radar'"),
         ({"batch_size": 0}, DataConfigError, "data.batch_size must be a positive integer"),
-        ({"case": "lidar"}, DataConfigError, "data.case must be 'buoy' or 'radar'"),
+        ({"case": "lidar"}, DataConfigError, "data.case must be one of .'buoy', 'radar'., got 'lidar'"),
     ],
 )
 def test_bad_settings_raise_one_line_errors(tmp_path, kwargs, error, message):

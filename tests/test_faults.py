@@ -246,7 +246,7 @@ ONE_LINE_CASES = [
     ("sweep/missing study", "sweep --config {tmp}/none.yaml --storage {tmp}/s.log", "none.yaml"),
     ("sweep/storage under a file", "sweep --config {study} --storage {a_file}/s.log", "a_file"),
     ("sweep/unknown storage scheme", "sweep --config {study} --storage nosuchdb://x", "nosuchdb"),
-    ("sweep-report/unknown study", "sweep-report tiny --storage {tmp}/empty.log --no-mlflow", "empty.log"),
+    ("sweep-report/unknown study", "sweep-report tiny --storage {tmp}/empty.log --no_mlflow", "empty.log"),
 ]
 
 

@@ -153,7 +153,7 @@ def test_forecast_command_writes_fields_zone_and_point_series(trained_run, tmp_p
         (["--score", "true"], "eta_future"),
         (["--state_time", 3.3], "--state_time 3.3 s is not a time of the model's grid"),
         (["--experiment", "x"], "--experiment logs the forecast scores"),
-        (["--horizon", "soon"], 'Parser key "horizon"'),
+        (["--horizon", "soon"], "--horizon: expected a float. Got value: soon"),
     ],
 )
 def test_bad_forecast_input_is_one_line_and_writes_nothing(trained_run, tmp_path, capsys, options, message):  # noqa: F811

@@ -190,8 +190,8 @@ def test_bad_yaml_and_arguments(tmp_path, capsys):
     assert generate.main(["--config", "paper"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--out" in err
-    assert generate.main(["--config", "paper", "--out", "x.h5", "--batch-size", "zero"]) == 2
-    assert "invalid int value" in capsys.readouterr().err
+    assert generate.main(["--config", "paper", "--out", "x.h5", "--batch_size", "zero"]) == 2
+    assert "--batch_size = zero: not of type PositiveInt" in capsys.readouterr().err
     assert generate.main(["--help"]) == 0
     assert "--overwrite" in capsys.readouterr().out
 
@@ -354,7 +354,7 @@ def test_partial_file_of_another_config_is_refused(tmp_path, monkeypatch, capsys
     assert generate.main(["--config", str(second), "--out", str(out), "--quiet", "--workers", "1"]) == 2
     err = capsys.readouterr().err
     assert "generator config key sea_states.base_seed is 0 there, 7 now" in err and err.count("\n") == 1
-    assert generate.main(["--config", str(first), "--out", str(out), "--quiet", "--batch-size", "4"]) == 2
+    assert generate.main(["--config", str(first), "--out", str(out), "--quiet", "--batch_size", "4"]) == 2
     assert "batch_size is 2 there, 4 now" in capsys.readouterr().err
 
 
@@ -528,7 +528,7 @@ def test_workers_argument_is_checked(tmp_path, tiny_config, capsys):
         generate_dataset(tiny_config, tmp_path / "a.h5", threads=0)
     config_path = _write_yaml(tmp_path / "tiny.yaml", TINY)
     assert generate.main(["--config", str(config_path), "--out", str(tmp_path / "a.h5"), "--threads", "0"]) == 2
-    assert "--threads = 0" in capsys.readouterr().err
+    assert "--threads: not of type PositiveInt: 0 does not conform" in capsys.readouterr().err
     assert not list(tmp_path.glob("a.h5*"))
 
 

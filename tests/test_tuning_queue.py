@@ -246,7 +246,7 @@ def test_unexpected_errors_fail_the_trial_and_stop_the_worker(tmp_path, journal_
         run_worker(study, storage, spec, buggy)
     (failed,) = study.get_trials(states=(TrialState.FAIL,))
     assert failed.user_attrs[FAILURE_KIND_ATTR] == "error"
-    # Once fixed: --retry-failed queues it again.
+    # Once fixed: --retry_failed queues it again.
     assert retry_failed_trials(study, storage) == [0]
     run_worker(study, storage, spec, objective)
     assert finished_params(study) + finished_params(study, TrialState.FAIL) == grid_points()

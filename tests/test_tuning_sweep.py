@@ -76,7 +76,7 @@ def runs_of(folder: Path) -> tuple[MlflowClient, list]:
 
 def test_grid_end_to_end_with_mlflow_runs_and_report(project, capsys):
     study_file = write_study(project, {"model.layers": [1], "model.modes": [4, MODES_TOO_LARGE]})
-    assert main(["sweep", "--config", str(study_file), "--storage", "studies.log", "--register-as", "tiny-best"]) == 0
+    assert main(["sweep", "--config", str(study_file), "--storage", "studies.log", "--register_as", "tiny-best"]) == 0
 
     study = load(project)
     trained, too_large = study.trials
@@ -113,7 +113,7 @@ def test_grid_end_to_end_with_mlflow_runs_and_report(project, capsys):
     # what MLflow's parallel-coordinates and scatter charts of the trials compare
     assert child.data.params["n_weights"] == str(trained.user_attrs["n_weights"])
     assert child.data.metrics["best/val/ssp_eta"] == pytest.approx(trained.user_attrs["ssp_val"])
-    # --register-as: the best trial's LoggedModel is version 1 of the name
+    # --register_as: the best trial's LoggedModel is version 1 of the name
     [version] = client.search_model_versions("name = 'tiny-best'")
     assert version.run_id == child.info.run_id and version.tags["optuna.trial_number"] == "0"
     # a finished study attaches its Table-A1 table and plot without a sweep-report
@@ -192,7 +192,7 @@ def test_bad_study_fails_before_any_trial(project, capsys, search_space, storage
     study_file = write_study(project, search_space, storage=storage or "studies.log")
     assert main(["sweep", "--config", str(study_file)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and err[0].startswith("pinowave sweep: error: ") and expected in err[0]
+    assert len(err) == 1 and err[0].startswith("pinowave: error: ") and expected in err[0]
     assert not (project / "studies.log").exists()  # nothing was created, no trial started
     assert MlflowClient(f"sqlite:///{project}/mlflow.db").get_experiment_by_name("tests") is None
 

@@ -52,13 +52,13 @@ from lightning.pytorch import LightningDataModule
 from lightning.pytorch.utilities.rank_zero import rank_zero_info, rank_zero_only
 from torch.utils.data import DataLoader, Dataset
 
-from pinowave.data.layout import CASE_FIELDS, StoreError
+from pinowave.data.layout import StoreError
 from pinowave.data.reader import WaveStore
 from pinowave.errors import PinowaveError
+from pinowave.sensors import CaseName, SensorInputError, sensor_case
 
 __all__ = ["DataConfigError", "WaveDataModule", "WaveSamples"]
 
-Case = Literal["buoy", "radar"]
 PredictSplit = Literal["train", "val", "test", "all"]
 
 # How long a non-zero DDP rank waits for rank 0 to generate the dataset file.
@@ -75,7 +75,7 @@ class WaveSamples(Dataset):
     Args:
         store: The file reader (safe to hand to DataLoader workers).
         indices: Sample indices into the file, ``(n,)`` int64.
-        case: ``"buoy"`` or ``"radar"``.
+        case: ``"buoy"`` or ``"radar"`` (:mod:`pinowave.sensors.cases`).
         x_stride: Keep every ``x_stride``-th x position.
         t_stride: Keep every ``t_stride``-th time step.
         sensor_index: x indices of the loss sensors on the subsampled grid, ``(n_cal,)``.
@@ -87,7 +87,7 @@ class WaveSamples(Dataset):
         store: WaveStore,
         indices: np.ndarray,
         *,
-        case: Case,
+        case: CaseName,
         x_stride: int,
         t_stride: int,
         sensor_index: np.ndarray,
@@ -95,7 +95,7 @@ class WaveSamples(Dataset):
     ) -> None:
         self.store = store
         self.indices = np.asarray(indices, dtype=np.int64)
-        self.case = case
+        self.case = sensor_case(case)
         self.x_stride = x_stride
         self.t_stride = t_stride
         self.sensor_index = torch.as_tensor(sensor_index, dtype=torch.int64)
@@ -106,10 +106,10 @@ class WaveSamples(Dataset):
             "dt": torch.tensor(grid.dt * t_stride, dtype=torch.float32),
             "depth": torch.tensor(grid.depth, dtype=torch.float32),
         }
-        self._fields = CASE_FIELDS[case] + (("eta", "phis") if ground_truth else ())
-        self._measured = case == "buoy" and store.buoy_measured
+        self._fields = self.case.fields + (("eta", "phis") if ground_truth else ())
+        self._measured = self.case.validity_field is not None and store.buoy_measured
         if self._measured:
-            self._fields += ("buoy_valid",)
+            self._fields += (self.case.validity_field,)
 
     def __len__(self) -> int:
         return int(self.indices.size)
@@ -129,12 +129,11 @@ class WaveSamples(Dataset):
         index = int(self.indices[position])
         arrays = self.store.read(index, self._fields)
         xs, ts = slice(None, None, self.x_stride), slice(None, None, self.t_stride)
-        if self.case == "buoy":
-            measurements = arrays["buoy_eta"][:, ts]
+        measurements = self.case.subsample_input(arrays[self.case.input_field], self.x_stride, self.t_stride)
+        if self.case.calibration_field is None:
             calibration = measurements
         else:
-            measurements = arrays["radar_intensity"][xs, :]
-            calibration = arrays["calibration_eta"][None, ts]
+            calibration = arrays[self.case.calibration_field][None, ts]
         metadata = self.store.metadata
         sample = {
             "input": torch.from_numpy(np.ascontiguousarray(measurements, dtype=np.float32)),
@@ -148,7 +147,8 @@ class WaveSamples(Dataset):
             "hs": torch.tensor(float(metadata.hs[index]), dtype=torch.float64),
         }
         if self._measured:
-            sample["eta_cal_valid"] = torch.from_numpy(np.ascontiguousarray(arrays["buoy_valid"][:, ts] != 0))
+            valid = arrays[self.case.validity_field][:, ts] != 0
+            sample["eta_cal_valid"] = torch.from_numpy(np.ascontiguousarray(valid))
         if self.ground_truth:
             for name in ("eta", "phis"):
                 sample[name] = torch.from_numpy(np.ascontiguousarray(arrays[name][xs, ts], dtype=np.float32))
@@ -188,7 +188,7 @@ class WaveDataModule(LightningDataModule):
     def __init__(
         self,
         path: str,
-        case: Case = "buoy",
+        case: CaseName = "buoy",
         batch_size: int = 8,
         num_workers: int = 0,
         x_stride: int = 1,
@@ -204,10 +204,12 @@ class WaveDataModule(LightningDataModule):
                 raise DataConfigError(f"{path}: data.{name} must be a positive integer, got {value!r}")
         if isinstance(num_workers, bool) or not isinstance(num_workers, int) or num_workers < 0:
             raise DataConfigError(f"{path}: data.num_workers must be a non-negative integer, got {num_workers!r}")
-        if case not in ("buoy", "radar"):
-            raise DataConfigError(f"{path}: data.case must be 'buoy' or 'radar', got {case!r}")
+        try:
+            self.sensor_case = sensor_case(case)
+        except SensorInputError as error:
+            raise DataConfigError(f"{path}: data.{error}") from None
         self.path = Path(path)
-        self.case: Case = case
+        self.case: CaseName = case
         self.batch_size = batch_size
         self.num_workers = num_workers
         self.x_stride = x_stride
@@ -218,9 +220,12 @@ class WaveDataModule(LightningDataModule):
             _generate_once(self.path, generate_config)
         self.store = WaveStore(self.path)
         self.store.require(case)
-        self.store.check_finite(CASE_FIELDS[case])
+        self.store.check_finite(self.sensor_case.fields)
+        # The loss's sensors: the buoys themselves, or the radar's one calibration buoy.
         self._sensor_index_full = (
-            self.store.buoy_index if case == "buoy" else np.array([self.store.calibration_index], dtype=np.int64)
+            self.store.buoy_index
+            if self.sensor_case.calibration_field is None
+            else np.array([self.store.calibration_index], dtype=np.int64)
         )
         self.sensor_index = self._subsampled_sensor_index()
         self._datasets: dict[str, WaveSamples] = {}
@@ -255,9 +260,8 @@ class WaveDataModule(LightningDataModule):
     @property
     def n_sensors(self) -> int:
         """Size of the sparse input axis: buoys (case buoy) or radar snapshots (case radar)."""
-        if self.case == "buoy":
-            return int(self.store.buoy_index.size)
-        return int(self.store.radar.t.size)
+        sensors = self.store.buoy_index if self.sensor_case.sparse_axis == "x" else self.store.radar.t
+        return int(sensors.size)
 
     @property
     def dx(self) -> float:
@@ -329,7 +333,7 @@ class WaveDataModule(LightningDataModule):
         """
         mine = self.layout()
         if "n_sensors" in expected and expected["n_sensors"] != mine["n_sensors"] and expected.get("case") == self.case:
-            field, axis = ("buoy_eta", "buoys") if self.case == "buoy" else ("radar_intensity", "snapshots")
+            field, axis = self.sensor_case.input_field, self.sensor_case.sensors
             raise DataConfigError(
                 f"{self.path}: field {field!r} has {mine['n_sensors']} {axis} (n_sensors), "
                 f"{what} expects {expected['n_sensors']!r}"
@@ -411,7 +415,7 @@ class WaveDataModule(LightningDataModule):
         off_grid = np.flatnonzero(full % self.x_stride)
         if off_grid.size:
             first = int(off_grid[0])
-            label = f"buoy {first}" if self.case == "buoy" else "the calibration buoy"
+            label = f"buoy {first}" if self.sensor_case.calibration_field is None else "the calibration buoy"
             common = int(np.gcd.reduce(full)) if full.size else 1
             raise DataConfigError(
                 f"{self.path}: data.x_stride = {self.x_stride} drops {label} (x index {int(full[first])}); "

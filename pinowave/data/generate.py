@@ -26,7 +26,6 @@ their split, so the split of a sample never depends on the fate of another.
 
 from __future__ import annotations
 
-import argparse
 import math
 import multiprocessing
 import os
@@ -39,16 +38,16 @@ import traceback
 from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TextIO
+from typing import Optional, TextIO
 
 import numpy as np
 import torch
+from jsonargparse.typing import PositiveInt
 
 from pinowave.configs import CONFIG_FOLDERS, ConfigNotFound, resolve_config
 from pinowave.data.config import ConfigError, GenerationConfig
 from pinowave.data.layout import SPLIT_CODES, Grid, RadarSettings, SampleMetadata, StoreLayout
 from pinowave.data.writer import WaveStoreWriter
-from pinowave.errors import PinowaveError
 from pinowave.physics.dispersion import angular_frequency
 from pinowave.physics.hosm import SimulationReport, SpectralFilter, simulate, wave_energy
 from pinowave.physics.spectral import spectral_derivative
@@ -806,94 +805,86 @@ def _split_counts(samples: Sequence[PlannedSample], dropped_indices: set[int]) -
     return " / ".join(f"{count} {name}" for name, count in counts.items())
 
 
-class _ArgumentError(Exception):
-    pass
+def generate_command(
+    config: str,
+    out: Optional[str] = None,
+    overwrite: bool = False,
+    device: Optional[str] = None,
+    batch_size: Optional[PositiveInt] = None,
+    workers: Optional[PositiveInt] = None,
+    threads: PositiveInt = 1,
+    quiet: bool = False,
+    print_config: bool = False,
+) -> Optional[GenerationReport]:
+    """Generate a synthetic HOSM dataset with buoy and radar measurements (HDF5).
 
+    An interrupted run leaves OUT.part; rerunning the same command resumes it.
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # one line instead of usage + message + SystemExit
-        raise _ArgumentError(message)
-
-
-def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(
-        prog="pinowave generate",
-        description="Generate a synthetic HOSM dataset with buoy and radar measurements (HDF5). "
-        "An interrupted run leaves OUT.part; rerunning the same command resumes it.",
-    )
-    parser.add_argument("--config", required=True, help="YAML config, or a shipped name: paper, quickstart")
-    parser.add_argument("--out", required=True, help="output HDF5 file")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing OUT and restart a partial file")
-    parser.add_argument("--device", help="torch device, overrides the config (cpu, cuda, cuda:1)")
-    parser.add_argument("--batch-size", type=int, help="samples integrated together, overrides the config")
-    parser.add_argument(
-        "--workers",
-        type=int,
-        default=None,
-        help="CPU processes simulating in parallel, one thread each (default: one per available core; 1 on a GPU)",
-    )
-    parser.add_argument(
-        "--threads", type=int, default=1, help="torch threads of this process when --workers is 1 (default 1)"
-    )
-    parser.add_argument(
-        "--quiet", action="store_true", help="no progress bar or summary (dropped samples are still listed)"
-    )
-    return parser
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``pinowave generate --config CONFIG --out PATH.h5 [--overwrite] [--device D] [--batch-size N]
-    [--workers N] [--threads N] [--quiet]``.
+    Args:
+        config: Generation config (YAML), or a shipped name: paper, quickstart.
+        out: Output HDF5 file (required unless print_config).
+        overwrite: Replace an existing OUT and restart a partial file.
+        device: Torch device (cpu, cuda, cuda:1); overrides the config.
+        batch_size: Samples integrated together; overrides the config.
+        workers: CPU processes simulating in parallel, one thread each (default: one per
+            available core; 1 on a GPU).
+        threads: Torch threads of this process when workers is 1.
+        quiet: No progress bar or summary (dropped samples are still listed).
+        print_config: Print the resolved generation config (YAML, every default filled in)
+            and exit without generating.
 
     Returns:
-        0 on success, 2 on a bad argument, config or output path (one line on stderr), 130
-        when interrupted by Ctrl-C and 143 by SIGTERM (rerun the same command to resume).
+        The report, or None after ``print_config``.
+
+    Raises:
+        SystemExit: 130 after Ctrl-C, 143 after SIGTERM (the partial file is kept).
     """
-    try:
-        args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
-    except _ArgumentError as error:
-        print(f"pinowave generate: error: {error}", file=sys.stderr)
-        return 2
-    except SystemExit as exit_request:  # --help
-        return int(exit_request.code or 0)
+    resolved = load_config(config)
+    overrides = {key: value for key, value in (("device", device), ("batch_size", batch_size)) if value is not None}
+    if overrides:
+        resolved = resolved.replace(**overrides)
+    if print_config:
+        import yaml
+
+        print(yaml.safe_dump(resolved.to_dict(), sort_keys=False), end="")
+        return None
+    if out is None:
+        raise ConfigError("the following arguments are required: --out")
     # a SIGTERM (a batch scheduler, `kill`) stops the workers and keeps the partial file too
     previous_handler = None
     if threading.current_thread() is threading.main_thread():
         previous_handler = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
-        config = load_config(args.config)
-        overrides: dict[str, object] = {}
-        if args.device is not None:
-            overrides["device"] = args.device
-        if args.batch_size is not None:
-            overrides["batch_size"] = args.batch_size
-        if overrides:
-            config = config.replace(**overrides)
-        if args.threads < 1:
-            raise ConfigError(f"--threads = {args.threads}: must be an integer >= 1")
-        if args.workers is not None and args.workers < 1:
-            raise ConfigError(f"--workers = {args.workers}: must be an integer >= 1")
-        generate_dataset(
-            config,
-            args.out,
-            overwrite=args.overwrite,
-            progress=not args.quiet,
-            workers=args.workers,
-            threads=args.threads,
-        )
-    except PinowaveError as error:
-        print(f"pinowave generate: error: {error}", file=sys.stderr)
-        return 2
+        return generate_dataset(resolved, out, overwrite=overwrite, progress=not quiet, workers=workers, threads=threads)
     except KeyboardInterrupt as interruption:
         print(
-            f"pinowave generate: interrupted; {args.out}.part keeps the finished samples, rerun the same command to resume",
+            f"pinowave generate: interrupted; {out}.part keeps the finished samples, rerun the same command to resume",
             file=sys.stderr,
         )
-        return 143 if isinstance(interruption, _Terminated) else 130
+        raise SystemExit(143 if isinstance(interruption, _Terminated) else 130) from None
     finally:
         if previous_handler is not None:
             signal.signal(signal.SIGTERM, previous_handler)
-    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``pinowave generate``; ``argv`` excludes the subcommand.
+
+    Returns:
+        0 on success, 2 on a bad argument, config or output path (one line on stderr), 130
+        when interrupted by Ctrl-C and 143 by SIGTERM (rerun the same command to resume).
+    """
+    from pinowave.commands import run_command
+
+    return run_command(
+        generate_command,
+        argv,
+        prog="pinowave generate",
+        description=generate_command.__doc__.split("\n\n")[0]
+        + " --print_config prints the resolved generation config (YAML) and exits.",
+        report=lambda report, options: None,  # generate_dataset prints its own summary
+        options_file=False,
+    )
 
 
 class _Terminated(KeyboardInterrupt):
@@ -910,6 +901,7 @@ __all__ = [
     "PlannedSample",
     "WorkerError",
     "available_cores",
+    "generate_command",
     "generate_dataset",
     "load_config",
     "main",

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from pinowave.errors import PinowaveError
-from pinowave.sensors import RadarInstrument
+from pinowave.sensors import SENSOR_CASES, RadarInstrument
 
 SCHEMA_VERSION: int = 2
 """Value of the root attribute ``pinowave_schema`` this module writes."""
@@ -65,11 +65,9 @@ MEASURED_FIELDS: tuple[str, ...] = ("buoy_valid", "window_start")
 (1) and which are gap fillers (0), and where each window starts in the record."""
 
 
-CASE_FIELDS: dict[str, tuple[str, ...]] = {
-    "buoy": ("buoy_eta",),
-    "radar": ("radar_intensity", "calibration_eta"),
-}
-"""Fields each reconstruction case needs (paper case A: buoys, case B: radar + calibration)."""
+CASE_FIELDS: dict[str, tuple[str, ...]] = {name: case.fields for name, case in SENSOR_CASES.items()}
+"""Fields each reconstruction case needs (paper case A: buoys, case B: radar + calibration);
+declared by the cases themselves (:mod:`pinowave.sensors.cases`)."""
 
 
 PROGRESS_GROUP = "_progress"

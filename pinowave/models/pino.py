@@ -17,10 +17,11 @@ from torch import nn
 
 from pinowave.models.errors import PINOError, require_int
 from pinowave.models.spectral import FourierLayer, check_modes_fit
+from pinowave.sensors import CASE_NAMES, CaseName, SensorInputError, sensor_case
 
 __all__ = ["CASES", "INPUT_NORMALIZATIONS", "OUTPUTS", "PINO", "count_weights"]
 
-CASES = ("buoy", "radar")
+CASES = CASE_NAMES
 """Measurement cases: ``"buoy"`` (paper case A, sparse in x) and ``"radar"`` (case B, sparse in t)."""
 
 INPUT_NORMALIZATIONS = ("none", "standardize")
@@ -140,7 +141,7 @@ class PINO(nn.Module):
 
     def __init__(
         self,
-        case: Literal["buoy", "radar"] = "buoy",
+        case: CaseName = "buoy",
         n_sensors: int = 5,
         nx: int = 500,
         nt: int = 500,
@@ -156,8 +157,10 @@ class PINO(nn.Module):
         dtype: torch.dtype | None = None,
     ) -> None:
         super().__init__()
-        if case not in CASES:
-            raise PINOError(f"PINO case must be one of {CASES}, got {case!r}")
+        try:
+            self.sensor_case = sensor_case(case)
+        except SensorInputError as error:
+            raise PINOError(f"PINO {error}") from None
         self.case = case
         self.n_sensors = require_int("PINO", "n_sensors", n_sensors, minimum=1)
         self.nx = require_int("PINO", "nx", nx, minimum=1)
@@ -188,8 +191,8 @@ class PINO(nn.Module):
             # Registered only when used, so that state dicts of "none" models keep the paper's keys.
             self.register_buffer("input_mean", torch.zeros(rows, 1, **factory))
             self.register_buffer("input_std", torch.ones(rows, 1, **factory))
-        dense_axis_length = self.nx if case == "buoy" else self.nt
-        self.lift_sensors = nn.Linear(self.n_sensors, dense_axis_length, **factory)
+        lifted_length = self.sensor_case.lifted_length(self.nx, self.nt)
+        self.lift_sensors = nn.Linear(self.n_sensors, lifted_length, **factory)
         self.lift_channels = nn.Linear(1, self.width, **factory)
         self.fourier_layers = nn.ModuleList(
             FourierLayer(self.width, self.modes, **factory) for _ in range(self.layers)
@@ -222,9 +225,7 @@ class PINO(nn.Module):
     @property
     def input_shape(self) -> tuple[int, int]:
         """Shape of one input sample: ``(n_sensors, nt)`` (buoy) or ``(nx, n_sensors)`` (radar)."""
-        if self.case == "buoy":
-            return (self.n_sensors, self.nt)
-        return (self.nx, self.n_sensors)
+        return self.sensor_case.input_shape(self.nx, self.nt, self.n_sensors)
 
     def set_input_statistics(self, mean: torch.Tensor, std: torch.Tensor) -> None:
         """Set the fixed statistics of ``input_normalization="standardize"``.
@@ -308,10 +309,8 @@ class PINO(nn.Module):
         self._check_input(measurements)
         if self.input_normalization == "standardize":
             measurements = (measurements - self.input_mean) / self.input_std
-        if self.case == "buoy":
-            field = self.lift_sensors(measurements.mT).mT
-        else:
-            field = self.lift_sensors(measurements)
+        # I along the sensor axis: buoys are lifted to every x, radar snapshots to every t
+        field = self.sensor_case.sensors_last(self.lift_sensors(self.sensor_case.sensors_last(measurements)))
         # P on a single input channel is an outer product with its weight column
         latent = torch.addcmul(
             self.lift_channels.bias.view(1, -1, 1, 1),

@@ -141,7 +141,7 @@ def forecast(
     points = point_indices(at, x, input_path)
     state = requested_state_index(state_time, t, input_path)
     sensor_x = (float(x[data.sensor_index].min()), float(x[data.sensor_index].max()))
-    if data.case == "radar":  # the radar image covers the whole grid
+    if data.sensor_case.sparse_axis == "t":  # snapshots (radar images) cover the whole grid
         sensor_x = (float(x[0]), float(x[-1]))
     truth = _future_truth(data, samples, t, horizon, input_path) if score else None
     propagation = propagation_settings(reconstructor, data.dx, data.dt, max_wavenumber, time_step)
@@ -405,7 +405,7 @@ class _progress_bar:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``pinowave forecast``; ``argv`` excludes the subcommand."""
-    from pinowave.prediction.commands import run_command
+    from pinowave.commands import run_command
 
     return run_command(
         forecast, argv, prog="pinowave forecast", description=__doc__.split("\n\n")[0], report=_report,

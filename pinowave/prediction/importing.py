@@ -37,6 +37,7 @@ import numpy as np
 
 from pinowave.data.importer import ImportGrid, ImportSummary, buoy_grid_indices, write_record_windows
 from pinowave.data.records import BuoyRecord, RecordError, read_record, resample_record
+from pinowave.sensors import BUOY
 
 __all__ = ["RecordSetup", "import_record", "main", "prepare_record"]
 
@@ -71,7 +72,7 @@ def _as_list(value: Union[list, str, None], cast) -> list | None:
 
 def model_grid(layout: dict, model: str) -> tuple[ImportGrid, np.ndarray]:
     """The file grid a model's layout implies (its strides undone) and its buoy indices."""
-    if layout.get("case") != "buoy":
+    if layout.get("case") != BUOY.name:
         raise RecordError(
             f"{model}: a {layout.get('case')!r} model (paper case B) reconstructs from radar images; "
             "pinowave import and stream read buoy records, which need a buoy model (case A)"
@@ -218,7 +219,7 @@ def import_record(
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``pinowave import``; ``argv`` excludes the subcommand."""
-    from pinowave.prediction.commands import run_command
+    from pinowave.commands import run_command
 
     return run_command(
         import_record, argv, prog="pinowave import", description=__doc__.split("\n\n")[0], report=_report

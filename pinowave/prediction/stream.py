@@ -596,7 +596,7 @@ class _Progress:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``pinowave stream``; ``argv`` excludes the subcommand."""
-    from pinowave.prediction.commands import run_command
+    from pinowave.commands import run_command
 
     return run_command(
         stream, argv, prog="pinowave stream", description=__doc__.split("\n\n")[0], report=_report, skip={"progress"}

@@ -1,10 +1,12 @@
-"""Synthetic measurements from space-time wave fields: buoys (case A) and X-band radar (case B).
+"""Synthetic measurements from space-time wave fields: buoys (case A) and X-band radar (case B),
+and the sensor cases themselves (:mod:`pinowave.sensors.cases`).
 
 Pure, batched torch functions of fields shaped ``(..., nx, nt)``; they import nothing of
 pinowave but ``physics``.
 """
 
 from pinowave.sensors.buoys import SensorInputError, buoy_indices, buoy_series
+from pinowave.sensors.cases import BUOY, CASE_NAMES, RADAR, SENSOR_CASES, CaseName, SensorCase, sensor_case
 from pinowave.sensors.radar import (
     DEFAULT_ANTENNA_HEIGHT,
     DEFAULT_INTERVAL,
@@ -19,6 +21,13 @@ from pinowave.sensors.radar import (
 )
 
 __all__ = [
+    "BUOY",
+    "CASE_NAMES",
+    "RADAR",
+    "SENSOR_CASES",
+    "CaseName",
+    "SensorCase",
+    "sensor_case",
     "DEFAULT_ANTENNA_HEIGHT",
     "DEFAULT_INTERVAL",
     "RadarInstrument",

@@ -15,6 +15,7 @@ from lightning.pytorch.loggers import MLFlowLogger
 from lightning.pytorch.utilities.rank_zero import rank_zero_info, rank_zero_only, rank_zero_warn
 from torch.utils.data import default_collate
 
+from pinowave.sensors import RADAR
 from pinowave.sensors.radar import shadow_mask
 from pinowave.tracking.figures import reconstruction_panel, ssp_heatmap
 
@@ -181,7 +182,7 @@ def _radar_shadow(datamodule: Any, item: dict[str, torch.Tensor]) -> np.ndarray 
     geometry) when the file has ground truth; otherwise the pixels of zero intensity, which
     is what shadow looks like in noise-free data.
     """
-    if datamodule.case != "radar":
+    if datamodule.sensor_case is not RADAR:
         return None
     radar = datamodule.store.radar
     t = np.asarray(datamodule.t)

@@ -14,6 +14,7 @@ from matplotlib.colors import ListedColormap
 from matplotlib.figure import Figure
 
 from pinowave.physics.regions import central_slices
+from pinowave.sensors import sensor_case
 
 __all__ = ["forecast_panel", "forecast_skill_curves", "reconstruction_panel", "ssp_heatmap"]
 
@@ -257,7 +258,7 @@ def _cross_section_indices(sensor_index: np.ndarray, nx: int) -> list[int]:
 
 
 def _draw_measurements(axes, case, measurements, x, t, sensor_index, t_radar, x_slice, t_slice, shadow=None) -> None:
-    if case == "radar":
+    if sensor_case(case).sparse_axis == "t":  # snapshots over x: an image per time
         times = t_radar if t_radar is not None else np.arange(measurements.shape[-1])
         xc = x[x_slice]
         extent = (times[0], times[-1], xc[0], xc[-1])

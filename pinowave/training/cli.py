@@ -42,7 +42,7 @@ from lightning.pytorch.utilities.rank_zero import rank_zero_only
 
 from pinowave.configs import ConfigNotFound, resolve_config, resolve_relative
 from pinowave.data.datamodule import WaveDataModule
-from pinowave.errors import PinowaveError, one_line
+from pinowave.errors import one_line
 from pinowave.tracking.callback import DatasetInput, TestArtifacts
 from pinowave.tracking.models import link_metrics_to_model, log_model
 from pinowave.tracking.run import existing_run, start_run
@@ -523,18 +523,10 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     Bad configs and inputs print ``pinowave: error: <one line>`` on stderr and return 2.
     """
+    from pinowave.commands import command_status
+
     args = list(sys.argv[1:] if argv is None else argv)
-    try:
-        PinowaveCLI(args)
-    except ArgumentError as error:
-        print(f"pinowave: error: {one_line(error)}", file=sys.stderr)
-        return 2
-    except PinowaveError as error:
-        print(f"pinowave: error: {one_line(error)}", file=sys.stderr)
-        return 2
-    except SystemExit as exit_:  # --help, --print_config
-        return exit_.code if isinstance(exit_.code, int) else 0
-    return 0
+    return command_status(lambda: PinowaveCLI(args))
 
 
 def config_error(error: ArgumentError) -> TrainingConfigError:

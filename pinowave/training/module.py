@@ -9,8 +9,8 @@ Batches are the dicts of :mod:`pinowave.data.datamodule`.
 from __future__ import annotations
 
 import pickle
-import zipfile
 import time
+import zipfile
 from pathlib import Path
 from typing import Any, Literal
 
@@ -23,6 +23,7 @@ from pinowave.errors import first_line
 from pinowave.metrics import SSP, ssp
 from pinowave.models import PINO, count_weights
 from pinowave.physics.regions import central_slices
+from pinowave.sensors import CaseName
 from pinowave.training.errors import CheckpointError
 from pinowave.training.loss import LOSS_TERMS, PINOLoss
 from pinowave.training.reconstructor import WaveReconstructor
@@ -106,7 +107,7 @@ class PINOModule(LightningModule):
 
     def __init__(
         self,
-        case: Literal["buoy", "radar"] = "buoy",
+        case: CaseName = "buoy",
         n_sensors: int = 5,
         nx: int = 500,
         nt: int = 500,

@@ -19,17 +19,17 @@ when done, the table likewise.
 
 from __future__ import annotations
 
-import argparse
 import os
-import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 import torch
+from jsonargparse.typing import PositiveInt
 
-from pinowave.errors import PinowaveError, one_line
+from pinowave.sensors import RADAR
 from pinowave.training.errors import ReconstructionError
 
 __all__ = ["load_model_and_data", "load_reconstructor", "main", "reconstruct"]
@@ -37,25 +37,25 @@ __all__ = ["load_model_and_data", "load_reconstructor", "main", "reconstruct"]
 
 def reconstruct(
     model: str,
-    input_path: str | Path,
-    out: str | Path,
-    *,
-    batch_size: int = 1,
-    device: str | None = None,
-    tracking_uri: str | None = None,
+    input: str,
+    out: str,
+    batch_size: PositiveInt = 1,
+    device: Optional[str] = None,
+    tracking_uri: Optional[str] = None,
     overwrite: bool = False,
 ) -> dict[str, float]:
-    """Reconstruct every sample of ``input_path`` and write ``out`` (see the module docstring).
+    """Reconstruct every sample of a measurement file and write a wave store (module docstring).
 
     Args:
-        model: A pinowave checkpoint file, or an MLflow model URI (``runs:/<id>/model``,
-            ``models:/<name>/<version>``) or local MLflow model folder.
-        input_path: Wave store with the measurements of the model's case.
-        out: Output wave store (``.h5``); ``<out>.times.csv`` is written next to it.
+        model: A pinowave checkpoint file, an MLflow model URI (runs:/<run_id>/model,
+            models:/<name>/<version>) or a local MLflow model folder.
+        input: Wave store (HDF5) with the measurements of the model's case.
+        out: Output wave store (.h5); <out>.times.csv is written next to it.
         batch_size: Samples per forward pass.
-        device: ``"cpu"``, ``"cuda"``, ...; default: CUDA when available.
-        tracking_uri: MLflow tracking URI for ``runs:/`` and ``models:/`` URIs.
-        overwrite: Replace an existing ``out``.
+        device: cpu, cuda, cuda:1, ... (default: cuda when available).
+        tracking_uri: MLflow tracking URI for runs:/ and models:/ URIs (default:
+            $MLFLOW_TRACKING_URI, then sqlite:///mlflow.db).
+        overwrite: Replace an existing output file.
 
     Returns:
         ``{"samples": n, "mean_time_s": ..., "max_time_s": ...}``.
@@ -66,10 +66,7 @@ def reconstruct(
     """
     from pinowave.data.output_files import check_output_path
 
-    out = Path(out)
-    input_path = Path(input_path)
-    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size < 1:
-        raise ReconstructionError(f"--batch_size must be a positive integer, got {batch_size!r}")
+    out, input_path = Path(out), Path(input)
     check_output_path(out, overwrite=overwrite)
     if input_path.exists() and out.exists() and out.resolve() == input_path.resolve():
         raise ReconstructionError(f"{out}: the output would overwrite the input")
@@ -172,7 +169,7 @@ def _write_output(
 
     store = data.store
     samples = data.dataset("predict").indices
-    radar = data.case == "radar"
+    radar = data.sensor_case is RADAR
     layout = StoreLayout(
         grid=Grid(x=data.x, t=data.t, depth=data.depth),
         metadata=store.metadata.subset(samples),
@@ -183,11 +180,8 @@ def _write_output(
         source=source,
         generator_config=store.layout.generator_config,
     )
-    fields = {"eta": eta, "phis": phis}
-    if radar:
-        fields.update(radar_intensity=measurements, calibration_eta=calibration[:, 0])
-    else:
-        fields["buoy_eta"] = measurements
+    # the case's fields: its input, then (radar) the calibration buoy's series
+    fields = {"eta": eta, "phis": phis, **dict(zip(data.sensor_case.fields, (measurements, calibration[:, 0])))}
     times_path = out.with_name(out.name + ".times.csv")
     times_part = times_path.with_name(times_path.name + ".part")
     # A reconstruction is written in one go, so a stale <out>.part (a killed run) is never
@@ -209,44 +203,17 @@ def _write_output(
     os.replace(times_part, times_path)
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, no usage block
-        raise ReconstructionError(message)
-
-
-def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="pinowave reconstruct", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--model", required=True, help="checkpoint file or MLflow model URI (runs:/<run_id>/model)")
-    parser.add_argument("--input", required=True, help="wave store (HDF5) with the measurements")
-    parser.add_argument("--out", required=True, help="output wave store (HDF5); <out>.times.csv is written too")
-    parser.add_argument("--batch_size", type=int, default=1, help="samples per forward pass (default 1)")
-    parser.add_argument("--device", default=None, help="cpu, cuda, cuda:1, ... (default: cuda if available)")
-    parser.add_argument("--tracking_uri", default=None, help="MLflow tracking URI (default: $MLFLOW_TRACKING_URI, then sqlite:///mlflow.db)")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing output file")
-    return parser
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``pinowave reconstruct``; ``argv`` excludes the subcommand."""
-    try:
-        args = _parser().parse_args(list(sys.argv[1:] if argv is None else argv))
-        summary = reconstruct(
-            args.model,
-            args.input,
-            args.out,
-            batch_size=args.batch_size,
-            device=args.device,
-            tracking_uri=args.tracking_uri,
-            overwrite=args.overwrite,
-        )
-    except PinowaveError as error:
-        print(f"pinowave: error: {one_line(error)}", file=sys.stderr)
-        return 2
-    except SystemExit as exit_:  # --help
-        return exit_.code if isinstance(exit_.code, int) else 0
+    from pinowave.commands import run_command
+
+    return run_command(reconstruct, argv, prog="pinowave reconstruct", description=__doc__.split("\n\n")[0], report=_report)
+
+
+def _report(summary: dict[str, float], options: dict) -> None:
+    out = options["out"]
     print(
-        f"pinowave reconstruct: wrote {int(summary['samples'])} samples to {args.out} "
+        f"pinowave reconstruct: wrote {int(summary['samples'])} samples to {out} "
         f"(reconstruction time per sample: mean {summary['mean_time_s']:.4f} s, max {summary['max_time_s']:.4f} s; "
-        f"per sample in {args.out}.times.csv)"
+        f"per sample in {out}.times.csv)"
     )
-    return 0

@@ -1,23 +1,24 @@
 """``pinowave sweep`` and ``pinowave sweep-report``.
 
-``pinowave sweep --config sweeps/buoy_paper.yaml [--workers N] [--n-trials K] [--timeout S]
-[--storage URL] [--study-name NAME] [--retry-failed]`` checks the study file, creates or joins the
-study and runs trials until the study is done: in this process (one worker) or in ``N`` worker
+``pinowave sweep --config sweeps/buoy_paper.yaml [--workers N] [--n_trials K] [--timeout S]
+[--storage URL] [--study_name NAME] [--retry_failed] [--register_as NAME]`` checks the study
+file, creates or joins the study and runs trials until the study is done: in this process (one worker) or in ``N`` worker
 processes (``python -m pinowave.tuning.cli``, same options). Rerunning the same command
 resumes an interrupted study; the same command in another shell or on another machine (with a
 shared ``--storage`` and MLflow tracking URI) adds workers to it.
 
-``pinowave sweep-report STUDY_OR_STUDY_FILE [--storage URL] [--out DIR] [--paper-table CSV]``
+``pinowave sweep-report STUDY_OR_STUDY_FILE [--storage URL] [--out DIR] [--paper_table CSV]
+[--no_mlflow]``
 prints the study as a table like paper Table A1 and writes it (Markdown, CSV, plot) into
 ``DIR/<study>/`` and into the artifacts of the study's MLflow parent run.
 
-Bad input (study file, storage, data) prints one line ``pinowave sweep: error: ...`` and exits
+Both run on jsonargparse like every pinowave command (``--help`` lists the typed options).
+Bad input (study file, storage, data) prints one line ``pinowave: error: ...`` and exits
 with status 2; Ctrl-C exits with 130 after queueing the interrupted trials again.
 """
 
 from __future__ import annotations
 
-import argparse
 import logging
 import os
 import signal
@@ -29,12 +30,15 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
+from typing import Optional
 
 import optuna
+from jsonargparse.typing import PositiveFloat, PositiveInt
 
+from pinowave.errors import one_line
 from pinowave.tracking.studies import StudyRuns, TrackingError, absolute_tracking_uri
 from pinowave.tuning.errors import StorageError, TuningError
-from pinowave.tuning.report import build_report, packaged_paper_table, print_report, write_report
+from pinowave.tuning.report import build_report, print_report, write_report
 from pinowave.tuning.spec import StudySpec, load_study_spec
 from pinowave.tuning.storage import default_storage, is_database_url, open_storage, redact
 from pinowave.tuning.study import (
@@ -68,46 +72,76 @@ class Session:
     parent_run_id: str | None
 
 
-def _sweep_parser(prog: str, *, launcher: bool) -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog=prog,
-        description="Run or join an Optuna hyperparameter study of pinowave training runs.",
-    )
-    parser.add_argument("--config", required=True, type=Path, help="study file (sweeps/*.yaml)")
-    parser.add_argument(
-        "--n-trials", type=int, metavar="K", help="total trials over all workers (budget)"
-    )
-    parser.add_argument(
-        "--timeout", type=float, metavar="S", help="start no new trial after this many seconds"
-    )
-    parser.add_argument(
-        "--storage",
-        metavar="URL",
-        help="journal file path or database URL (default: a journal next to the MLflow store)",
-    )
-    parser.add_argument("--study-name", metavar="NAME", help="name of the study in the storage")
-    if launcher:
-        parser.add_argument(
-            "--workers",
-            type=int,
-            default=1,
-            metavar="N",
-            help="worker processes on this machine (default 1)",
-        )
-        parser.add_argument(
-            "--retry-failed",
-            action="store_true",
-            help="queue the failed trials again (after a fix, or on a larger machine)",
-        )
-        parser.add_argument(
-            "--register-as",
-            metavar="NAME",
-            help="when the study is complete, register its best trial's model under NAME (a new version)",
-        )
-    return parser
+@dataclass(frozen=True)
+class SweepOptions:
+    """What ``pinowave sweep`` was told; its workers get the same, less the launcher's own."""
+
+    config: Path
+    n_trials: int | None = None
+    timeout: float | None = None
+    storage: str | None = None
+    study_name: str | None = None
 
 
-def open_session(args: argparse.Namespace) -> Session:
+def sweep(
+    config: str,
+    workers: PositiveInt = 1,
+    n_trials: Optional[PositiveInt] = None,
+    timeout: Optional[PositiveFloat] = None,
+    storage: Optional[str] = None,
+    study_name: Optional[str] = None,
+    retry_failed: bool = False,
+    register_as: Optional[str] = None,
+) -> None:
+    """Run or join an Optuna hyperparameter study of pinowave training runs.
+
+    Args:
+        config: Study file (sweeps/*.yaml), or a packaged study's name (quickstart, buoy_paper, ...).
+        workers: Worker processes on this machine.
+        n_trials: Total trials over all workers (the budget); overrides the study file.
+        timeout: Start no new trial after this many seconds.
+        storage: Journal file path or database URL (default: a journal next to the MLflow store).
+        study_name: Name of the study in the storage.
+        retry_failed: Queue the failed trials again (after a fix, or on a larger machine).
+        register_as: When the study is complete, register its best trial's model under this
+            name (a new version).
+
+    Raises:
+        SystemExit: With the exit status when it is not 0 (130 interrupted, 1 a failed worker).
+    """
+    options = SweepOptions(study_file(config), n_trials, timeout, storage, study_name)
+    status = _sweep(options, workers, retry_failed, register_as)
+    if status:
+        raise SystemExit(status)
+
+
+def sweep_worker(
+    config: str,
+    n_trials: Optional[PositiveInt] = None,
+    timeout: Optional[PositiveFloat] = None,
+    storage: Optional[str] = None,
+    study_name: Optional[str] = None,
+) -> None:
+    """One worker process of ``pinowave sweep --workers N`` (options as there).
+
+    Args:
+        config: Study file.
+        n_trials: Total trials over all workers.
+        timeout: Start no new trial after this many seconds.
+        storage: Journal file path or database URL.
+        study_name: Name of the study in the storage.
+    """
+    _configure_logging()
+    with _interrupt_on_sigterm():
+        try:
+            status = _work(open_session(SweepOptions(study_file(config), n_trials, timeout, storage, study_name)))
+        except KeyboardInterrupt:
+            status = EXIT_INTERRUPTED
+    if status:
+        raise SystemExit(status)
+
+
+def open_session(args: SweepOptions) -> Session:
     """Check the study file, open its storage and create or join the study."""
     from pinowave.tracking.settings import resolve_tracking_uri
     from pinowave.tuning.training import check_training_config
@@ -151,27 +185,50 @@ def open_session(args: argparse.Namespace) -> Session:
 
 def sweep_main(argv: Sequence[str] | None = None) -> int:
     """``pinowave sweep ...``; returns the exit status."""
-    args = _parse(_sweep_parser("pinowave sweep", launcher=True), argv)
-    if isinstance(args, int):
-        return args
-    if args.workers < 1:
-        return _error("pinowave sweep", f"--workers must be at least 1, got {args.workers}")
+    from pinowave.commands import run_command
+
+    return run_command(
+        sweep, argv, prog="pinowave sweep", description=_first_line(sweep), report=_no_report, options_file=False
+    )
+
+
+def worker_main(argv: Sequence[str] | None = None) -> int:
+    """``python -m pinowave.tuning.cli ...``: one worker process of ``--workers N``."""
+    from pinowave.commands import run_command
+
+    return run_command(
+        sweep_worker,
+        argv,
+        prog="pinowave sweep worker",
+        description=_first_line(sweep_worker),
+        report=_no_report,
+        options_file=False,
+    )
+
+
+def _first_line(function) -> str:
+    return function.__doc__.split("\n\n")[0]
+
+
+def _no_report(result: object, options: dict) -> None:
+    """The study's table is printed by the sweep itself."""
+
+
+def _sweep(args: SweepOptions, workers: int, retry_failed: bool, register_as: str | None) -> int:
     _configure_logging()
     with _interrupt_on_sigterm():
         try:
             session = open_session(args)
-        except USER_ERRORS as error:
-            return _error("pinowave sweep", str(error))
         except KeyboardInterrupt:
             return EXIT_INTERRUPTED
-        if args.retry_failed:
+        if retry_failed:
             requeued = retry_failed_trials(session.study, session.storage)
             log.info("queued %d failed trials again: %s", len(requeued), requeued)
         progress = study_progress(session.study, session.storage, session.spec)
         where = redact(session.storage_url)
         log.info("study %s in %s: %s", session.spec.study_name, where, progress.describe())
         if progress.complete and progress.waiting == 0:
-            _register_best(session, args.register_as)
+            _register_best(session, register_as)
             print_report(build_report(session.study))
             return 0
         if session.runs is not None and session.parent_run_id:
@@ -180,29 +237,11 @@ def sweep_main(argv: Sequence[str] | None = None) -> int:
             except TrackingError as error:
                 log.warning("%s", error)
         try:
-            if args.workers == 1:
-                status = _work(session)
-            else:
-                status = _launch_workers(args, session)
+            status = _work(session) if workers == 1 else _launch_workers(args, workers, session)
         except KeyboardInterrupt:
             status = EXIT_INTERRUPTED
-        _finish(session, args.register_as)
+        _finish(session, register_as)
     return status
-
-
-def worker_main(argv: Sequence[str] | None = None) -> int:
-    """``python -m pinowave.tuning.cli ...``: one worker process of ``--workers N``."""
-    args = _parse(_sweep_parser("pinowave sweep worker", launcher=False), argv)
-    if isinstance(args, int):
-        return args
-    _configure_logging()
-    with _interrupt_on_sigterm():
-        try:
-            return _work(open_session(args))
-        except USER_ERRORS as error:
-            return _error("pinowave sweep worker", str(error))
-        except KeyboardInterrupt:
-            return EXIT_INTERRUPTED
 
 
 def _work(session: Session) -> int:
@@ -229,26 +268,23 @@ def _work(session: Session) -> int:
             after_trial=record,
         )
     except UnexpectedTrialError as error:
-        log.error("%s; this worker stops (rerun with --retry-failed once fixed)", error)
+        log.error("%s; this worker stops (rerun with --retry_failed once fixed)", error)
         return 1
     except USER_ERRORS as error:
-        return _error("pinowave sweep", str(error))
+        return _error(one_line(error))
     log.info("worker %d ran trials %s", os.getpid(), summary.trials)
     return 0
 
 
-def _launch_workers(args: argparse.Namespace, session: Session) -> int:
-    """Start ``args.workers`` worker processes on the study and wait for them."""
+def _launch_workers(args: SweepOptions, n_workers: int, session: Session) -> int:
+    """Start ``n_workers`` worker processes on the study and wait for them."""
     command = [sys.executable, "-m", "pinowave.tuning.cli", "--config", str(args.config)]
-    command += ["--storage", session.storage_url, "--study-name", session.spec.study_name]
+    command += ["--storage", session.storage_url, "--study_name", session.spec.study_name]
     if args.n_trials is not None:
-        command += ["--n-trials", str(args.n_trials)]
+        command += ["--n_trials", str(args.n_trials)]
     if args.timeout is not None:
         command += ["--timeout", str(args.timeout)]
-    workers = [
-        subprocess.Popen(command, env=_worker_environment(i, args.workers))
-        for i in range(args.workers)
-    ]
+    workers = [subprocess.Popen(command, env=_worker_environment(i, n_workers)) for i in range(n_workers)]
     log.info("started workers %s", [w.pid for w in workers])
     try:
         codes = [w.wait() for w in workers]
@@ -328,54 +364,51 @@ def _finish(session: Session, register_as: str | None = None) -> None:
     print_report(report)
 
 
-def report_main(argv: Sequence[str] | None = None) -> int:
-    """``pinowave sweep-report STUDY_OR_STUDY_FILE [--storage URL] [--out DIR] ...``."""
-    parser = argparse.ArgumentParser(
-        prog="pinowave sweep-report",
-        description="Tabulate a study like paper Table A1 (Markdown, CSV, plot, MLflow).",
-    )
-    parser.add_argument("study", help="study name, or the study file (sweeps/*.yaml)")
-    parser.add_argument("--storage", metavar="URL", help="journal file path or database URL")
-    parser.add_argument(
-        "--out",
-        type=Path,
-        default=Path("sweep-reports"),
-        metavar="DIR",
-        help="folder (default sweep-reports)",
-    )
-    parser.add_argument(
-        "--paper-table",
-        type=Path,
-        help=f"CSV of the paper's tables (default {packaged_paper_table().name})",
-    )
-    parser.add_argument(
-        "--no-mlflow", action="store_true", help="do not attach the report to the parent run"
-    )
-    args = _parse(parser, argv)
-    if isinstance(args, int):
-        return args
+def sweep_report(
+    study: str,
+    storage: Optional[str] = None,
+    out: str = "sweep-reports",
+    paper_table: Optional[str] = None,
+    no_mlflow: bool = False,
+) -> None:
+    """Tabulate a study like paper Table A1 (Markdown, CSV, plot, MLflow).
+
+    Args:
+        study: Study name, or the study file (sweeps/*.yaml).
+        storage: Journal file path or database URL.
+        out: Folder; the report goes to OUT/<study>/.
+        paper_table: CSV of the paper's tables (default: the packaged copy of Tables A1/A2).
+        no_mlflow: Do not attach the report to the study's MLflow parent run.
+    """
     _configure_logging()
-    try:
-        study, storage_url = _open_reported_study(args.study, args.storage)
-        report = build_report(study, args.paper_table)
-        paths = write_report(report, args.out / study.study_name, args.paper_table)
-    except USER_ERRORS as error:
-        return _error("pinowave sweep-report", str(error))
+    reported, _ = _open_reported_study(study, storage)
+    table = Path(paper_table) if paper_table else None
+    report = build_report(reported, table)
+    paths = write_report(report, Path(out) / reported.study_name, table)
     print_report(report)
     for path in paths:
         print(f"wrote {path}")
-    parent, tracking_uri = (
-        study.user_attrs.get(PARENT_RUN_ATTR),
-        study.user_attrs.get(TRACKING_URI_ATTR),
-    )
-    if parent and tracking_uri and not args.no_mlflow:
+    parent, tracking_uri = reported.user_attrs.get(PARENT_RUN_ATTR), reported.user_attrs.get(TRACKING_URI_ATTR)
+    if parent and tracking_uri and not no_mlflow:
         try:
-            runs = StudyRuns(tracking_uri)
-            runs.log_artifacts(parent, paths, folder="report")
+            StudyRuns(tracking_uri).log_artifacts(parent, paths, folder="report")
             print(f"attached to MLflow run {parent} ({tracking_uri}) under report/")
         except TrackingError as error:
             log.warning("run %s: %s", parent, error)
-    return 0
+
+
+def report_main(argv: Sequence[str] | None = None) -> int:
+    """``pinowave sweep-report STUDY_OR_STUDY_FILE [--storage URL] [--out DIR] ...``."""
+    from pinowave.commands import run_command
+
+    return run_command(
+        sweep_report,
+        argv,
+        prog="pinowave sweep-report",
+        description=_first_line(sweep_report),
+        report=_no_report,
+        positional=True,
+    )
 
 
 def _open_reported_study(name_or_file: str, storage: str | None) -> tuple[optuna.Study, str]:
@@ -397,16 +430,6 @@ def _open_reported_study(name_or_file: str, storage: str | None) -> tuple[optuna
     return load_existing_study(name, open_storage(url), redact(url)), url
 
 
-def _parse(parser: argparse.ArgumentParser, argv: Sequence[str] | None) -> argparse.Namespace | int:
-    try:
-        args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
-    except SystemExit as exit_:  # --help, or a usage error argparse has printed
-        return exit_.code if isinstance(exit_.code, int) else EXIT_USAGE
-    if getattr(args, "config", None) is not None:
-        args.config = study_file(args.config)
-    return args
-
-
 def study_file(value: str | Path) -> Path:
     """A study file path, or the packaged study of that name (``pinowave.configs``); a value
     that is neither is returned as it is, for ``load_study_spec`` to report."""
@@ -418,8 +441,8 @@ def study_file(value: str | Path) -> Path:
         return Path(value)
 
 
-def _error(prog: str, message: str) -> int:
-    print(f"{prog}: error: {message}", file=sys.stderr)
+def _error(message: str) -> int:
+    print(f"pinowave: error: {message}", file=sys.stderr)
     return EXIT_USAGE
 
 

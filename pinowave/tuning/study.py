@@ -125,14 +125,14 @@ def _check_same_study(spec: StudySpec, study: optuna.Study) -> None:
     if study.direction.name.lower() != spec.objective.direction:
         raise StudyFileError(
             f"{spec.path}: study {spec.study_name!r} already exists with direction "
-            f"{study.direction.name.lower()}; pick another study_name or --study-name"
+            f"{study.direction.name.lower()}; pick another study_name or --study_name"
         )
     current = spec.to_dict()
     for key in _IDENTITY_KEYS:
         if stored.get(key) != current[key]:
             raise StudyFileError(
                 f"{spec.path}: study {spec.study_name!r} already exists with a different {key} "
-                f"({stored.get(key)} instead of {current[key]}); pick another --study-name"
+                f"({stored.get(key)} instead of {current[key]}); pick another --study_name"
             )
 
 
@@ -154,7 +154,7 @@ def study_id(study: optuna.Study, storage: optuna.storages.BaseStorage) -> int:
 
 def superseded_numbers(trials: list[FrozenTrial]) -> set[int]:
     """Numbers of the trials that a rerun replaces (interrupted ones, and failed ones queued
-    again by ``--retry-failed``)."""
+    again by ``--retry_failed``)."""
     numbers = {t.user_attrs[RETRY_OF_ATTR] for t in trials if RETRY_OF_ATTR in t.user_attrs}
     for trial in trials:
         if trial.user_attrs.get(FAILURE_KIND_ATTR) == "interrupted" and not (

@@ -93,7 +93,7 @@ def run_worker(
 
     Raises:
         UnexpectedTrialError: a trial failed for an unknown reason; it is recorded as failed,
-            and this worker stops (rerun with ``--retry-failed`` after fixing the cause).
+            and this worker stops (rerun with ``--retry_failed`` after fixing the cause).
         StudyCannotRun: no trial can run (e.g. the data is missing); the trial is queued again.
         KeyboardInterrupt: Ctrl-C or SIGTERM; the running trial is queued again first.
     """
