@@ -22,9 +22,11 @@ import numpy as np
 import torch
 
 VARIANTS = {
-    "default (taper 0.1, pad 2, M 4)": {},
+    "default (taper 0.1, pad 2, M 3)": {},
+    "M 4": {"order": 4},
     "no taper": {"taper_alpha": 0.0},
     "no padding": {"pad_factor": 1.0},
+    "M 2": {"order": 2},
     "linear (M 1)": {"order": 1},
     "step 0.4 s": {"time_step": 0.4},
     "k <= 0.4 rad/m": {"max_wavenumber": 0.4},
@@ -38,6 +40,7 @@ def main() -> None:
     parser.add_argument("--peak_wavelengths", type=float, nargs="+", default=[100.0, 150.0, 200.0])
     parser.add_argument("--steepnesses", type=float, nargs="+", default=[0.05, 0.10, 0.12])
     parser.add_argument("--horizon", type=float, default=100.0)
+    parser.add_argument("--variants", nargs="+", choices=sorted(VARIANTS), help="only these rows (default: all)")
     args = parser.parse_args()
 
     from pinowave.data.reader import WaveStore
@@ -60,6 +63,8 @@ def main() -> None:
     t_future = store.t_future
     results = {}
     for name, options in VARIANTS.items():
+        if args.variants and name not in args.variants:
+            continue
         started = time.perf_counter()
         forecast = forecast_fields(
             eta, phis, x=grid.x, t=t, sensor_x=(store.buoy_x.min(), store.buoy_x.max()), depth=grid.depth,

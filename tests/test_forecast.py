@@ -141,7 +141,7 @@ def test_forecast_command_writes_fields_zone_and_point_series(trained_run, tmp_p
         assert file["point_eta"].shape == (3, 2, 10)
         np.testing.assert_allclose(file["point_x"][()], [80.0, 128.0])
         assert np.isfinite(file["eta"][()]).all()
-        assert file.attrs["order"] == 4
+        assert file.attrs["order"] == 3  # DEFAULT_FORECAST_ORDER
     assert not out.with_name(out.name + ".part").exists()
 
 

@@ -144,7 +144,7 @@ def test_a_stream_of_other_settings_is_not_resumed(trained_run, record, tmp_path
     assert _stream(_argv(model, record, out, "--stop", 60), capsys)[0] == 0
     code, _, stderr = _stream(_argv(model, record, out, "--stop", 60, "--order", 2), capsys)
     assert code == 2 and len(stderr.strip().splitlines()) == 1
-    assert "holds a stream with order = 4, now 2" in stderr
+    assert "holds a stream with order = 3, now 2" in stderr
     code, stdout, _ = _stream(_argv(model, record, out, "--stop", 60), capsys)  # same settings: nothing left to do
     assert code == 0 and "resumed at update" in stdout
 

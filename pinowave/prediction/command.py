@@ -38,7 +38,14 @@ import numpy as np
 import torch
 
 from pinowave.prediction.errors import ForecastError
-from pinowave.prediction.forecast import Forecast, forecast_fields, masked_ssp, propagate, state_index
+from pinowave.prediction.forecast import (
+    DEFAULT_FORECAST_ORDER,
+    Forecast,
+    forecast_fields,
+    masked_ssp,
+    propagate,
+    state_index,
+)
 
 __all__ = ["ForecastSummary", "forecast", "main", "point_indices", "propagation_settings", "requested_state_index"]
 
@@ -74,7 +81,7 @@ def forecast(
     input: str,
     out: str,
     horizon: float = 60.0,
-    order: int = 4,
+    order: int = DEFAULT_FORECAST_ORDER,
     at: Union[list[float], str, None] = None,
     state_time: Optional[float] = None,
     split: Split = "all",

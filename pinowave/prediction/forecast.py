@@ -32,11 +32,18 @@ from pinowave.physics.hosm import fft_friendly_size
 from pinowave.prediction.errors import ForecastError
 from pinowave.prediction.zone import GroupVelocityBand, energetic_band, zone_bounds
 
-__all__ = ["DEFAULT_STATE_FRACTION", "Forecast", "forecast_fields", "masked_ssp", "propagate", "state_index"]
+__all__ = ["DEFAULT_FORECAST_ORDER", "DEFAULT_STATE_FRACTION", "Forecast", "forecast_fields", "masked_ssp", "propagate", "state_index"]
 
 
 DEFAULT_STATE_FRACTION = 0.7
 """Default state time as a fraction of the window (module docstring)."""
+
+DEFAULT_FORECAST_ORDER = 3
+"""HOSM order of a forecast unless told otherwise. M = 3 is the lowest order that holds the
+third-order dynamics (amplitude dispersion, four-wave interactions); M = 2 holds only bound
+second-order waves, and forecasts the true state as badly as linear theory. From a
+reconstruction, M = 3 forecasts as well as M = 4 (SSP 0.1558 against 0.1560 at 30 s on 40
+paper test samples) in 0.6-0.7 of the HOSM time (docs/forecast.md, "HOSM order")."""
 
 
 def state_index(nt: int) -> int:
@@ -138,7 +145,7 @@ def forecast_fields(
     depth: float,
     horizon: float,
     state: int | None = None,
-    order: int = 4,
+    order: int = DEFAULT_FORECAST_ORDER,
     energy_fraction: float = 0.9,
     pad_factor: float = 2.0,
     taper_alpha: float = 0.1,

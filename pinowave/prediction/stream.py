@@ -59,7 +59,7 @@ import numpy as np
 import torch
 
 from pinowave.prediction.errors import ForecastError
-from pinowave.prediction.forecast import forecast_fields
+from pinowave.prediction.forecast import DEFAULT_FORECAST_ORDER, forecast_fields
 
 if TYPE_CHECKING:
     from pinowave.data.records import BuoyRecord
@@ -128,7 +128,7 @@ def stream(
     out: str,
     horizon: float = 60.0,
     every: float = 10.0,
-    order: int = 4,
+    order: int = DEFAULT_FORECAST_ORDER,
     at: Union[list[float], str, None] = None,
     start: float = 0.0,
     stop: Optional[float] = None,
