@@ -1,7 +1,9 @@
-"""How pinowave's commands outside LightningCLI (``reconstruct``, ``forecast``, ``import``,
-``stream``) run: a jsonargparse parser over the command's function (typed, documented options
-from its signature and docstring, ``--config`` YAML, ``--print_config``), and bad input as one
-line on stderr with exit status 2. ``fit``/``test`` use LightningCLI, which is jsonargparse too.
+"""How pinowave's commands outside LightningCLI (``generate``, ``reconstruct``, ``forecast``,
+``import``, ``stream``, ``sweep``, ``sweep-report``) run: a jsonargparse parser over the
+command's function (typed, documented options from its signature and docstring, ``--config``
+YAML, ``--print_config``), and bad input as one line on stderr with exit status 2.
+``fit``/``test`` use LightningCLI, which is jsonargparse too, and the same exit statuses
+(:func:`command_status`).
 
 The module sits at the package's top level, beside :mod:`pinowave.errors`, so that every layer's
 command can use it; it imports jsonargparse only when a command runs."""
@@ -43,7 +45,7 @@ def _flags_as_switches(function: Callable[..., Any], argv: list[str]) -> list[st
     return expanded
 
 
-def _argument_message(error: BaseException) -> str:
+def _argument_message(error: BaseException, positional: bool = False) -> str:
     """jsonargparse's several-line type error as one line naming the option, the value and why:
     ``--workers = 0: not of type PositiveInt: does not conform to restriction v>0``."""
     from pinowave.errors import one_line
@@ -53,7 +55,7 @@ def _argument_message(error: BaseException) -> str:
     if required:
         names = [name.strip() for name in required.group(1).split(",")]
         return "the following arguments are required: " + ", ".join(
-            name if name.startswith("-") else f"--{name}" for name in names
+            name if name.startswith("-") or positional else f"--{name}" for name in names
         )
     key = re.match(r'\s*Parser key "([^"]+)":', text)
     value = re.search(r"Given value: (.*)$", text.strip())
@@ -107,7 +109,7 @@ def run_command(
             options["print_config"] = True
         outcome["options"], outcome["result"] = options, function(**options)
 
-    status = command_status(call, _argument_message)
+    status = command_status(call, lambda error: _argument_message(error, positional))
     if status == 0 and "result" in outcome:  # not after --help or --print_config
         report(outcome["result"], outcome["options"])
     return status
