@@ -73,13 +73,16 @@ def run_command(
     argv: Sequence[str] | None,
     *,
     prog: str,
-    description: str,
-    report: Callable[[Any, dict[str, Any]], None],
+    description: str | None = None,
+    report: Callable[[Any, dict[str, Any]], None] | None = None,
     skip: Collection[str] = (),
     options_file: bool = True,
     positional: bool = False,
 ) -> int:
     """Parse ``argv`` into ``function``'s arguments, call it, and ``report(result, options)``.
+
+    ``description`` defaults to the first paragraph of ``function``'s docstring; without
+    ``report`` the command prints its own output.
 
     ``options_file=False`` is for a command whose ``--config`` is its own input (``generate``'s
     generation config): that command then has no YAML of options, and ``--print_config`` is
@@ -102,7 +105,8 @@ def run_command(
         if not options_file and takes_print_config:
             tokens = [token for token in tokens if token != "--print_config"]
             skipped.add("print_config")
-        parser = _parser(function, prog, description, skipped, options_file, positional)
+        about = description if description is not None else (function.__doc__ or "").split("\n\n")[0]
+        parser = _parser(function, prog, about, skipped, options_file, positional)
         args = parser.parse_args(_flags_as_switches(function, tokens))
         options = {key: value for key, value in vars(args).items() if not (options_file and key == "config")}
         if print_config:
@@ -110,7 +114,7 @@ def run_command(
         outcome["options"], outcome["result"] = options, function(**options)
 
     status = command_status(call, lambda error: _argument_message(error, positional))
-    if status == 0 and "result" in outcome:  # not after --help or --print_config
+    if report is not None and status == 0 and "result" in outcome:  # not after --help or --print_config
         report(outcome["result"], outcome["options"])
     return status
 

@@ -882,7 +882,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         prog="pinowave generate",
         description=generate_command.__doc__.split("\n\n")[0]
         + " --print_config prints the resolved generation config (YAML) and exits.",
-        report=lambda report, options: None,  # generate_dataset prints its own summary
         options_file=False,
     )
 

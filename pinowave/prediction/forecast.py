@@ -32,7 +32,15 @@ from pinowave.physics.hosm import fft_friendly_size
 from pinowave.prediction.errors import ForecastError
 from pinowave.prediction.zone import GroupVelocityBand, energetic_band, zone_bounds
 
-__all__ = ["DEFAULT_FORECAST_ORDER", "DEFAULT_STATE_FRACTION", "Forecast", "forecast_fields", "masked_ssp", "propagate", "state_index"]
+__all__ = [
+    "DEFAULT_FORECAST_ORDER",
+    "DEFAULT_STATE_FRACTION",
+    "Forecast",
+    "forecast_fields",
+    "masked_ssp",
+    "propagate",
+    "state_index",
+]
 
 
 DEFAULT_STATE_FRACTION = 0.7
@@ -43,7 +51,7 @@ DEFAULT_FORECAST_ORDER = 3
 third-order dynamics (amplitude dispersion, four-wave interactions); M = 2 holds only bound
 second-order waves, and forecasts the true state as badly as linear theory. From a
 reconstruction, M = 3 forecasts as well as M = 4 (SSP 0.1558 against 0.1560 at 30 s on 40
-paper test samples) in 0.6-0.7 of the HOSM time (docs/forecast.md, "HOSM order")."""
+paper test samples) in 0.60-0.83 of the HOSM time (docs/forecast.md, "HOSM order" and "Latency")."""
 
 
 def state_index(nt: int) -> int:

@@ -187,31 +187,14 @@ def sweep_main(argv: Sequence[str] | None = None) -> int:
     """``pinowave sweep ...``; returns the exit status."""
     from pinowave.commands import run_command
 
-    return run_command(
-        sweep, argv, prog="pinowave sweep", description=_first_line(sweep), report=_no_report, options_file=False
-    )
+    return run_command(sweep, argv, prog="pinowave sweep", options_file=False)
 
 
 def worker_main(argv: Sequence[str] | None = None) -> int:
     """``python -m pinowave.tuning.cli ...``: one worker process of ``--workers N``."""
     from pinowave.commands import run_command
 
-    return run_command(
-        sweep_worker,
-        argv,
-        prog="pinowave sweep worker",
-        description=_first_line(sweep_worker),
-        report=_no_report,
-        options_file=False,
-    )
-
-
-def _first_line(function) -> str:
-    return function.__doc__.split("\n\n")[0]
-
-
-def _no_report(result: object, options: dict) -> None:
-    """The study's table is printed by the sweep itself."""
+    return run_command(sweep_worker, argv, prog="pinowave sweep worker", options_file=False)
 
 
 def _sweep(args: SweepOptions, workers: int, retry_failed: bool, register_as: str | None) -> int:
@@ -401,14 +384,7 @@ def report_main(argv: Sequence[str] | None = None) -> int:
     """``pinowave sweep-report STUDY_OR_STUDY_FILE [--storage URL] [--out DIR] ...``."""
     from pinowave.commands import run_command
 
-    return run_command(
-        sweep_report,
-        argv,
-        prog="pinowave sweep-report",
-        description=_first_line(sweep_report),
-        report=_no_report,
-        positional=True,
-    )
+    return run_command(sweep_report, argv, prog="pinowave sweep-report", positional=True)
 
 
 def _open_reported_study(name_or_file: str, storage: str | None) -> tuple[optuna.Study, str]:
