@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 from lightning.pytorch import Trainer
+from lightning.pytorch.callbacks import Callback
 
 from _training_fixtures import DEPTH, DT, DX, NT, NX, SPLITS, write_store
 from pinowave.data.datamodule import WaveDataModule
@@ -13,7 +14,7 @@ from pinowave.metrics import ssp
 from pinowave.models import count_weights
 from pinowave.physics.regions import central_slices
 from pinowave.physics.residuals import linear_potential
-from pinowave.training.errors import CheckpointError
+from pinowave.training.errors import CheckpointError, TrainingConfigError
 from pinowave.training.loss import LOSS_TERMS
 from pinowave.training.module import DATA_LAYOUT_KEY, TEST_TABLE_COLUMNS, PINOModule, load_checkpoint
 
@@ -73,6 +74,41 @@ def test_optimizer_is_adamw_halving_every_25_epochs(data):
         scheduler.step()
     assert learning_rates[24] == pytest.approx(1e-3) and learning_rates[25] == pytest.approx(5e-4)
     assert learning_rates[50] == pytest.approx(2.5e-4)
+
+
+class _LearningRates(Callback):
+    def __init__(self) -> None:
+        self.values: list[float] = []
+
+    def on_train_batch_start(self, trainer, pl_module, *args) -> None:
+        self.values.append(trainer.optimizers[0].param_groups[0]["lr"])
+
+
+def test_budget_schedule_decays_linearly_to_zero_over_the_step_budget(data, tmp_path):
+    recorder = _LearningRates()
+    trainer = quiet_trainer(tmp_path, max_steps=12, limit_val_batches=0, callbacks=[recorder])
+    trainer.fit(tiny_module(data, lr_schedule="budget", lr=1e-2), datamodule=data)
+    expected = [1e-2 * (1 - step / 12) for step in range(12)]
+    assert recorder.values == pytest.approx(expected, rel=1e-6)
+
+
+def test_budget_schedule_follows_the_time_budget_when_that_ends_first(data, tmp_path, monkeypatch):
+    # A fake clock: every read advances 1 s, so the 60 s budget ends long before 10,000 steps.
+    clock = iter(range(10**6))
+    monkeypatch.setattr("lightning.pytorch.callbacks.timer.time.monotonic", lambda: float(next(clock)))
+    recorder = _LearningRates()
+    trainer = quiet_trainer(tmp_path, max_steps=10_000, max_time={"seconds": 60}, limit_val_batches=0, callbacks=[recorder])
+    trainer.fit(tiny_module(data, lr_schedule="budget", lr=1e-2), datamodule=data)
+    values = recorder.values
+    assert 3 <= len(values) < 100
+    assert values[0] == pytest.approx(1e-2, rel=0.1)
+    assert all(later < earlier for earlier, later in zip(values, values[1:]))
+    assert values[-1] < 0.5e-2
+
+
+def test_an_unknown_learning_rate_schedule_fails_in_one_line(data):
+    with pytest.raises(TrainingConfigError, match="model.lr_schedule must be one of .*'cosine'"):
+        tiny_module(data, lr_schedule="cosine")
 
 
 def test_test_table_holds_per_sample_ssps_that_match_the_metric(data, tmp_path):

@@ -8,6 +8,7 @@ Batches are the dicts of :mod:`pinowave.data.datamodule`.
 
 from __future__ import annotations
 
+import math
 import pickle
 import time
 import zipfile
@@ -17,6 +18,7 @@ from typing import Any, Literal
 import numpy as np
 import torch
 from lightning.pytorch import LightningModule
+from lightning.pytorch.callbacks import Timer
 from torch import Tensor, nn
 
 from pinowave.errors import first_line
@@ -24,7 +26,7 @@ from pinowave.metrics import SSP, ssp
 from pinowave.models import PINO, count_weights
 from pinowave.physics.regions import central_slices
 from pinowave.sensors import CaseName
-from pinowave.training.errors import CheckpointError
+from pinowave.training.errors import CheckpointError, TrainingConfigError
 from pinowave.training.loss import LOSS_TERMS, PINOLoss
 from pinowave.training.reconstructor import WaveReconstructor
 
@@ -32,6 +34,9 @@ __all__ = ["DATA_LAYOUT_KEY", "PINOModule", "TEST_TABLE_COLUMNS", "load_checkpoi
 
 DATA_LAYOUT_KEY = "pinowave_data_layout"
 """Checkpoint entry with the data layout (``WaveDataModule.layout()``) the model was trained on."""
+
+LR_SCHEDULES = ("step", "budget")
+"""Values of ``PINOModule(lr_schedule=...)``."""
 
 STAGES = ("train", "val", "test")
 FIELDS = ("eta", "phis")
@@ -101,8 +106,15 @@ class PINOModule(LightningModule):
             those of that step; the PINO's physics terms start near zero).
         lr: Initial AdamW learning rate.
         weight_decay: AdamW weight decay.
-        lr_step_epochs: The learning rate is multiplied by ``lr_gamma`` every this many epochs.
-        lr_gamma: Factor of each learning-rate step.
+        lr_schedule: ``"step"`` (the paper's: times ``lr_gamma`` every ``lr_step_epochs``
+            epochs) or ``"budget"``: linear decay to zero over the training budget, updated
+            every step (the schedule Li, Yumer & Ramanan 2020, "Budgeted training", found best
+            when the budget is fixed). The budget is whichever of ``trainer.max_time`` and the
+            trainer's step limit (``max_epochs``/``max_steps``) ends first, so a 28-min preset
+            anneals in 28 min however fast the machine is.
+        lr_step_epochs: With ``"step"``: the learning rate is multiplied by ``lr_gamma`` every
+            this many epochs.
+        lr_gamma: With ``"step"``: factor of each learning-rate step.
     """
 
     def __init__(
@@ -135,10 +147,13 @@ class PINOModule(LightningModule):
         balancing_warmup: int = 100,
         lr: float = 1e-3,
         weight_decay: float = 0.01,
+        lr_schedule: Literal["step", "budget"] = "step",
         lr_step_epochs: int = 25,
         lr_gamma: float = 0.5,
     ) -> None:
         super().__init__()
+        if lr_schedule not in LR_SCHEDULES:
+            raise TrainingConfigError(f"model.lr_schedule must be one of {LR_SCHEDULES}, got {lr_schedule!r}")
         # The run's params are the whole resolved config (pinowave.tracking), not these alone.
         self.save_hyperparameters(logger=False)
         self.configure_models()
@@ -211,8 +226,29 @@ class PINOModule(LightningModule):
     def configure_optimizers(self) -> dict[str, Any]:
         h = self.hparams
         optimizer = torch.optim.AdamW(self.parameters(), lr=h.lr, weight_decay=h.weight_decay)
+        # checkpoints written before the option have none: the paper's step schedule
+        if h.get("lr_schedule", "step") == "budget":
+            scheduler = torch.optim.lr_scheduler.LambdaLR(optimizer, lambda _: 1.0 - self.budget_spent())
+            return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "step"}}
         scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=h.lr_step_epochs, gamma=h.lr_gamma)
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
+
+    def budget_spent(self) -> float:
+        """Fraction in [0, 1] of the training budget spent: the larger of the time fraction
+        (``trainer.max_time``, from Lightning's ``Timer``, whose clock a resumed fit restores)
+        and the step fraction (``trainer.estimated_stepping_batches``). 0 outside a fit."""
+        if self._trainer is None:
+            return 0.0
+        trainer = self.trainer
+        spent = 0.0
+        total_steps = trainer.estimated_stepping_batches
+        if math.isfinite(total_steps) and total_steps > 0:
+            spent = trainer.global_step / total_steps
+        for callback in trainer.callbacks:
+            if isinstance(callback, Timer) and callback.time_remaining() is not None:
+                elapsed = callback.time_elapsed()
+                spent = max(spent, elapsed / max(elapsed + callback.time_remaining(), 1e-9))
+        return min(max(spent, 0.0), 1.0)
 
     @property
     def n_weights(self) -> int:
