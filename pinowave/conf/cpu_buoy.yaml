@@ -19,10 +19,10 @@ model:
   layers: 2
   modes: 64            # of 512 x 262 padded points: up to 0.2 rad/m and 3.8 rad/s (1.5 omega_p at Lp = 100 m)
   width: 12
-  padding: 12          # 500 -> 512 and 250 -> 262 points in the Fourier layers
+  padding: 12          # 500 -> 512 points along x in the Fourier layers
+  time_padding: 6      # 250 -> 256 along t, a fast FFT length (262 = 2 x 131 is not): steps 0.82x
   lr: 0.003
-  lr_step_epochs: 4    # halved every 4 epochs: about 9 epochs of ~3 min fit in the 28 min
-  lr_gamma: 0.5
+  lr_schedule: budget  # linear decay to 0 over the 28 min (docs/ablation.md: test SSP(eta) 0.1471 against 0.1533, better on 211 of 211 samples)
 data:
   path: data/paper.h5
   generate_config: paper            # a packaged generation config (pinowave/conf/data/paper.yaml), or a YAML path
