@@ -236,7 +236,8 @@ class PINOModule(LightningModule):
     def budget_spent(self) -> float:
         """Fraction in [0, 1] of the training budget spent: the larger of the time fraction
         (``trainer.max_time``, from Lightning's ``Timer``, whose clock a resumed fit restores)
-        and the step fraction (``trainer.estimated_stepping_batches``). 0 outside a fit."""
+        and the step fraction (``trainer.estimated_stepping_batches``); rank 0's value under
+        DDP. 0 outside a fit, and throughout a fit with neither limit."""
         if self._trainer is None:
             return 0.0
         trainer = self.trainer
@@ -248,6 +249,9 @@ class PINOModule(LightningModule):
             if isinstance(callback, Timer) and callback.time_remaining() is not None:
                 elapsed = callback.time_elapsed()
                 spent = max(spent, elapsed / max(elapsed + callback.time_remaining(), 1e-9))
+        if trainer.world_size > 1:
+            # each process has its own clock; DDP replicas must step with one learning rate
+            spent = trainer.strategy.broadcast(spent, src=0)
         return min(max(spent, 0.0), 1.0)
 
     @property
