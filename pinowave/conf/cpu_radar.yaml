@@ -1,10 +1,10 @@
 # Paper case B on a CPU: the paper dataset (conf/data/paper.yaml: 1056 samples, 634 / 211 /
 # 211), 50 radar snapshots in, one calibration buoy (x = 972.7 m) in the sensor loss only, a
-# CPU-sized PINO trained for 28 min (trainer.max_time) on 2 cores: 9 epochs of ~190 s plus
-# ~40 s of validation on the development machine (results in docs/radar.md: test SSP(eta)
-# 0.1755, SSP(Phi^s) 0.1438 on the all-mode dataset of the default generator).
+# CPU-sized PINO trained for 28 min (trainer.max_time) on 2 cores: 21 epochs of ~80 s on the
+# development machine (results in docs/radar.md: test SSP(eta) 0.1607, SSP(Phi^s) 0.1260 on
+# the all-mode dataset of the default generator; the paper's GPU model: 0.1341).
 #
-#   pinowave generate --config conf/data/paper.yaml --out data/paper.h5    # once (CPU-heavy: ~55 min here)
+#   pinowave generate --config conf/data/paper.yaml --out data/paper.h5    # once (CPU-heavy: 23-35 min here)
 #   pinowave fit --config conf/cpu_radar.yaml
 #
 # What makes case B learn is input_normalization: standardize (docs/radar.md): the raw
@@ -26,11 +26,12 @@ model:
   modes: 64            # of 512 x 262 padded points: up to 0.2 rad/m and 3.8 rad/s
   width: 12
   padding: 12
+  time_padding: 6      # 250 -> 256 time points in the Fourier layers, a fast FFT length (docs/ablation.md)
   input_normalization: standardize
   potential_window_alpha: 0.5   # taper the outer quarters before the linear Phi^s (docs/loss.md)
+  regularization_weight: 1.0    # paper 0.25; its amplitude pull offsets the physics terms' bias towards small waves (docs/radar.md)
   lr: 0.003
-  lr_step_epochs: 4    # halved every 4 epochs: ~9 epochs fit in the 28 min
-  lr_gamma: 0.5
+  lr_schedule: budget  # linear decay to 0 over the 28 min (docs/training.md)
 data:
   path: data/paper.h5
   generate_config: paper            # a packaged generation config (pinowave/conf/data/paper.yaml), or a YAML path
