@@ -22,7 +22,7 @@ from torchmetrics import Metric
 from pinowave.errors import PinowaveError
 from pinowave.physics.regions import central_slices
 
-__all__ = ["SSP", "MetricInputError", "ssp"]
+__all__ = ["SSP", "MetricInputError", "amplitude_factor", "ssp"]
 
 
 class MetricInputError(PinowaveError):
@@ -76,6 +76,29 @@ def ssp(pred: Tensor, ref: Tensor) -> Tensor:
     # does not produce NaN gradients for the other samples.
     safe_scale = scale.masked_fill(both_zero, 1.0)
     return torch.where(both_zero, torch.zeros_like(difference), difference / safe_scale)
+
+
+def amplitude_factor(pred: Tensor, ref: Tensor) -> Tensor:
+    """The factor that scales ``pred`` closest to ``ref``: ``<pred, ref> / <pred, pred>``.
+
+    The least-squares amplitude correction over the last two dimensions: 1 for a field of the
+    right size, above 1 for one that is too small (whatever its phase errors). A loss whose
+    terms favour small fields shows up here as a median above 1 (docs/radar.md).
+
+    Args:
+        pred: Field, shape ``(..., nx, nt)``.
+        ref: Reference field, same shape, dtype and device as ``pred``.
+
+    Returns:
+        The factor per leading index, shape ``(...)``; NaN where ``pred`` is zero.
+
+    Raises:
+        MetricInputError: As :func:`ssp`.
+    """
+    _check_pair(pred, ref)
+    dims = (-2, -1)
+    energy = (pred * pred).sum(dim=dims)
+    return (pred * ref).sum(dim=dims) / energy.masked_fill(energy == 0, float("nan"))
 
 
 class SSP(Metric):

@@ -9,7 +9,7 @@ from ssp.numpy import (
     ssp as package_ssp,  # independent implementation (PyPI surface-similarity-parameter)
 )
 
-from pinowave.metrics import SSP, MetricInputError, ssp
+from pinowave.metrics import SSP, MetricInputError, amplitude_factor, ssp
 
 
 def fourier_ssp(a: np.ndarray, b: np.ndarray) -> float:
@@ -176,3 +176,26 @@ def test_metric_reset_and_forward(pair):
 def test_metric_rejects_mismatched_batches():
     with pytest.raises(MetricInputError, match="same shape"):
         SSP().update(torch.zeros(2, 8, 8), torch.zeros(3, 8, 8))
+
+
+def test_amplitude_factor_recovers_the_scale_of_a_scaled_field_despite_noise():
+    generator = torch.Generator().manual_seed(3)
+    truth = torch.randn(4, 30, 20, generator=generator, dtype=torch.float64)
+    noise = 0.3 * torch.randn(4, 30, 20, generator=generator, dtype=torch.float64)
+    # a field 20 % too small, plus errors uncorrelated with the truth: the factor is ~1.25
+    factor = amplitude_factor(0.8 * truth + noise, truth)
+    assert factor.shape == (4,)
+    assert torch.allclose(amplitude_factor(truth, truth), torch.ones(4, dtype=torch.float64))
+    assert torch.allclose(amplitude_factor(2.0 * truth, truth), torch.full((4,), 0.5, dtype=torch.float64))
+    # least squares: pred * factor is the closest multiple of pred to the truth
+    pred = 0.8 * truth + noise
+    for offset in (-0.05, 0.05):
+        assert ((factor + offset)[:, None, None] * pred - truth).square().sum() > (factor[:, None, None] * pred - truth).square().sum()
+    assert (factor > 1.0).all()
+
+
+def test_amplitude_factor_of_a_zero_field_is_nan_and_bad_shapes_fail():
+    truth = torch.ones(2, 5, 5)
+    assert torch.isnan(amplitude_factor(torch.zeros(2, 5, 5), truth)).all()
+    with pytest.raises(MetricInputError):
+        amplitude_factor(torch.ones(2, 5, 4), truth)

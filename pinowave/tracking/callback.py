@@ -76,7 +76,7 @@ class TestArtifacts(Callback):
 
     After ``trainer.test`` on rank 0, under ``test/`` in the run's artifacts:
     ``per_sample.csv`` (the module's ``test_table``: sample, Lp, epsilon, Hs, seed, SSP(eta),
-    SSP(Phi^s), inference time), ``ssp_eta_heatmap.png`` and ``ssp_phis_heatmap.png`` (mean
+    SSP(Phi^s), amplitude factor, inference time), ``ssp_eta_heatmap.png`` and ``ssp_phis_heatmap.png`` (mean
     SSP per (Lp, epsilon), paper Figs. 4, 6) and ``panels/sample_<id>.png`` (paper Figs. 3, 5).
     Without ground truth only the table and the panels are logged.
 

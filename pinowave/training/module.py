@@ -22,7 +22,7 @@ from lightning.pytorch.callbacks import Timer
 from torch import Tensor, nn
 
 from pinowave.errors import first_line
-from pinowave.metrics import SSP, ssp
+from pinowave.metrics import SSP, amplitude_factor, ssp
 from pinowave.models import PINO, count_weights
 from pinowave.physics.regions import central_slices
 from pinowave.sensors import CaseName
@@ -49,9 +49,11 @@ TEST_TABLE_COLUMNS: tuple[str, ...] = (
     "seed",
     "ssp_eta",
     "ssp_phis",
+    "amplitude_factor",
     "inference_time_s",
 )
-"""Columns of :attr:`PINOModule.test_table` (one row per test sample; SSPs NaN without truth)."""
+"""Columns of :attr:`PINOModule.test_table` (one row per test sample; SSPs and the amplitude
+factor of eta, :func:`pinowave.metrics.amplitude_factor`, NaN without truth)."""
 
 
 class PINOModule(LightningModule):
@@ -61,7 +63,9 @@ class PINOModule(LightningModule):
     term of :data:`pinowave.training.loss.LOSS_TERMS`, and, when the data have ground truth,
     ``ssp_eta``, ``ssp_phis`` (mean over samples, central region) and their variances
     ``ssp_eta_var``, ``ssp_phis_var``; also ``train/epoch_time_s``, ``train/lr`` and
-    ``test/inference_time_s`` (reconstruction time per sample, eta and Phi^s).
+    ``test/inference_time_s`` (reconstruction time per sample, eta and Phi^s) and, with ground
+    truth, ``test/amplitude_factor`` (mean of the per-sample least-squares factor that would
+    scale the reconstructed eta onto the truth: above 1 for fields that are too small).
 
     Args:
         case: ``"buoy"`` (case A) or ``"radar"`` (case B); linked from the data.
@@ -299,12 +303,15 @@ class PINOModule(LightningModule):
         self._log_terms(terms, "test", batch_size=eta.shape[0])
         self.log("test/inference_time_s", per_sample_time, on_step=False, on_epoch=True, batch_size=eta.shape[0], sync_dist=True)
         nan = torch.full_like(batch["peak_wavelength"], float("nan"))
-        ssp_eta = ssp_phis = nan
+        ssp_eta = ssp_phis = amplitude = nan
         if "eta" in batch:
             self._update_ssp("test", eta, phis, batch)
             x_slice, t_slice = central_slices(eta.shape[-2], eta.shape[-1])
-            ssp_eta = ssp(eta[:, x_slice, t_slice], batch["eta"][:, x_slice, t_slice]).double()
+            central_eta, true_eta = eta[:, x_slice, t_slice], batch["eta"][:, x_slice, t_slice]
+            ssp_eta = ssp(central_eta, true_eta).double()
             ssp_phis = ssp(phis[:, x_slice, t_slice], batch["phis"][:, x_slice, t_slice]).double()
+            amplitude = amplitude_factor(central_eta, true_eta).double()
+            self.log("test/amplitude_factor", amplitude.nanmean(), on_step=False, on_epoch=True, batch_size=eta.shape[0], sync_dist=True)
         row = {
             "sample": batch["sample"],
             "peak_wavelength": batch["peak_wavelength"],
@@ -313,6 +320,7 @@ class PINOModule(LightningModule):
             "seed": batch["seed"],
             "ssp_eta": ssp_eta,
             "ssp_phis": ssp_phis,
+            "amplitude_factor": amplitude,
             "inference_time_s": torch.full_like(nan, per_sample_time),
         }
         for name, values in row.items():
