@@ -40,7 +40,7 @@ def main() -> None:
     from pinowave.metrics import ssp
     from pinowave.physics import central_slices
     from pinowave.prediction import forecast_fields, masked_ssp, zone_bounds
-    from pinowave.training.reconstruct import load_model_and_data
+    from pinowave.workflows.reconstruct import load_model_and_data
 
     reconstructor, data, _ = load_model_and_data(args.model, args.data, None, batch_size=8, split="test")
     reconstructor.eval()

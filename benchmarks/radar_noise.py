@@ -24,7 +24,7 @@ from pathlib import Path
 
 from pinowave.data.config import GenerationConfig
 from pinowave.data.generate import generate_dataset
-from pinowave.training.runner import fit_from_config
+from pinowave.workflows.runner import fit_from_config
 
 INTENSITY_RANGE = 1.0
 

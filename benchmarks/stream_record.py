@@ -117,7 +117,7 @@ def main() -> None:
     torch.set_num_threads(args.threads)
 
     from pinowave.prediction.stream import read_stream, stream
-    from pinowave.training.reconstruct import load_reconstructor
+    from pinowave.workflows.reconstruct import load_reconstructor
 
     _, layout, _ = load_reconstructor(args.model, args.tracking_uri)
     out = Path(args.out)

@@ -15,11 +15,11 @@ from collections.abc import Sequence
 # subcommand -> (module, function taking argv, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str, str]] = {
     "generate": ("pinowave.data.generate", "main", "generate a synthetic HOSM dataset (HDF5)"),
-    "fit": ("pinowave.training.cli", "main", "train a PINO (LightningCLI)"),
-    "validate": ("pinowave.training.cli", "main", "validate a trained PINO (LightningCLI)"),
-    "test": ("pinowave.training.cli", "main", "test a trained PINO (LightningCLI)"),
-    "predict": ("pinowave.training.cli", "main", "predict with a trained PINO (LightningCLI)"),
-    "reconstruct": ("pinowave.training.reconstruct", "main", "reconstruct wave fields from a measurement file"),
+    "fit": ("pinowave.workflows.fit", "main", "train a PINO (LightningCLI)"),
+    "validate": ("pinowave.workflows.fit", "main", "validate a trained PINO (LightningCLI)"),
+    "test": ("pinowave.workflows.fit", "main", "test a trained PINO (LightningCLI)"),
+    "predict": ("pinowave.workflows.fit", "main", "predict with a trained PINO (LightningCLI)"),
+    "reconstruct": ("pinowave.workflows.reconstruct", "main", "reconstruct wave fields from a measurement file"),
     "forecast": ("pinowave.prediction.command", "main", "reconstruct, then forecast the sea after the record (HOSM)"),
     "import": ("pinowave.prediction.importing", "main", "turn a buoy record (CSV, netCDF) into a wave store"),
     "stream": ("pinowave.prediction.stream", "main", "walk a long buoy record in sliding windows, forecasting after each"),

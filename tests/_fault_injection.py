@@ -107,9 +107,9 @@ def serve() -> None:
     import pinowave.data.generate  # noqa: F401
     import pinowave.prediction.importing  # noqa: F401
     import pinowave.prediction.stream  # noqa: F401
-    import pinowave.training.cli  # noqa: F401
-    import pinowave.training.reconstruct  # noqa: F401
     import pinowave.tuning.cli  # noqa: F401
+    import pinowave.workflows.fit  # noqa: F401
+    import pinowave.workflows.reconstruct  # noqa: F401
 
     # answers go to the pipe on a descriptor of their own; fd 1 (sys.stdout, and what each
     # child redirects to its file) points at stderr meanwhile, so nothing else reaches the pipe

@@ -143,7 +143,7 @@ class TrainedRun:
     store: Path
     root: Path
     tracking_uri: str
-    result: Any  # pinowave.training.runner.FitResult
+    result: Any  # pinowave.workflows.runner.FitResult
 
 
 # Test modules import the fixture below, which makes one fixture per module; this cache makes
@@ -161,7 +161,7 @@ def trained_run(tmp_path_factory) -> TrainedRun:
 
 
 def _train(tmp_path_factory) -> TrainedRun:
-    from pinowave.training.runner import fit_from_config
+    from pinowave.workflows.runner import fit_from_config
 
     root = tmp_path_factory.mktemp("trained")
     store = write_store(root / "tiny.h5")

@@ -10,12 +10,12 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
+from _training_fixtures import SPLITS, tiny_config, write_config, write_store
 from lightning.pytorch import Callback
 
-from _training_fixtures import SPLITS, tiny_config, write_config, write_store
 from pinowave.cli import main as pinowave_main
 from pinowave.training.errors import TrainingConfigError
-from pinowave.training.runner import FitResult, fit_from_config
+from pinowave.workflows.runner import FitResult, fit_from_config
 
 N_TRAIN_BATCHES = 2  # 6 training samples in batches of 3
 
@@ -202,8 +202,9 @@ def test_shipped_training_configs_parse(config, monkeypatch):
 
 def test_bad_checkpoints_are_one_line_errors_before_any_run(store, tmp_path, capsys):
     """Missing, foreign, truncated files and pickle payloads: one line, exit 2, no MLflow run."""
-    import mlflow
     import os
+
+    import mlflow
 
     config_dict = tiny_config(store, tmp_path, tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}", trainer={"max_epochs": 1})
     config = write_config(tmp_path / "c.yaml", config_dict)

@@ -17,9 +17,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 import _training_fixtures as fixtures
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 DDP_CONFIG = ROOT / "conf" / "trainer" / "ddp.yaml"
@@ -35,7 +34,7 @@ def test_ddp_config_builds_a_gloo_ddp_trainer_on_cpu(tmp_path):
     """conf/trainer/ddp.yaml is accepted by the training CLI and gives DDP over gloo on CPUs."""
     from lightning.pytorch.strategies import DDPStrategy
 
-    from pinowave.training.cli import PinowaveCLI
+    from pinowave.workflows.fit import PinowaveCLI
 
     store = fixtures.write_store(tmp_path / "store.h5")
     config = fixtures.write_config(tmp_path / "config.yaml", fixtures.tiny_config(store, tmp_path))

@@ -142,7 +142,7 @@ def test_import_writes_a_store_that_a_model_reads(trained_run, tmp_path, capsys)
     np.testing.assert_allclose(sample["buoy_eta"][sample["buoy_valid"] == 1], truth[sample["buoy_valid"] == 1], atol=1e-5)
 
     # the model reconstructs it, and the data module carries the mask to the loss
-    from pinowave.training.reconstruct import load_model_and_data
+    from pinowave.workflows.reconstruct import load_model_and_data
 
     _, data, _ = load_model_and_data(model, out, None, batch_size=4, split="all")
     batch = next(iter(data.predict_dataloader()))
@@ -152,7 +152,7 @@ def test_import_writes_a_store_that_a_model_reads(trained_run, tmp_path, capsys)
 
 
 def test_a_model_trains_on_an_imported_record_with_gaps(tmp_path):
-    from pinowave.training.runner import fit_from_config
+    from pinowave.workflows.runner import fit_from_config
     from tests._training_fixtures import tiny_config
 
     time = np.arange(0, 400, 0.5)

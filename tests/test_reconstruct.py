@@ -109,7 +109,7 @@ def test_missing_required_option_is_one_line(capsys):
 def test_radar_model_reconstructs_a_radar_file(tmp_path, capsys):
     from _training_fixtures import tiny_config
 
-    from pinowave.training.runner import fit_from_config
+    from pinowave.workflows.runner import fit_from_config
 
     store = write_store(tmp_path / "radar.h5")
     result = fit_from_config(tiny_config(store, tmp_path, case="radar", trainer={"max_epochs": 1}))

@@ -167,7 +167,7 @@ def test_bad_stream_settings_are_one_line_and_write_nothing(trained_run, record,
 def test_with_a_time_stride_now_is_the_last_sample_the_model_saw(tmp_path, record, capsys):
     """A model trained on every 2nd time step: its window ends at the last sample it reads,
     and the leads are counted from there (forecast and measurement at the same times)."""
-    from pinowave.training.runner import fit_from_config
+    from pinowave.workflows.runner import fit_from_config
     from tests._training_fixtures import tiny_config, write_store
 
     store = write_store(tmp_path / "tiny.h5")

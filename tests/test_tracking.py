@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import csv
-from pathlib import Path
 import io
+from pathlib import Path
 
 import mlflow.artifacts
 import mlflow.pyfunc
@@ -12,16 +12,16 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from _training_fixtures import SPLITS, tiny_config, trained_run, write_store  # noqa: F401 (fixture)
 from mlflow import MlflowClient
 
-from _training_fixtures import SPLITS, tiny_config, trained_run, write_store  # noqa: F401 (fixture)
 from pinowave.data.datamodule import WaveDataModule
 from pinowave.tracking.figures import ssp_heatmap
 from pinowave.tracking.logger import flatten_config
 from pinowave.tracking.models import ModelLoadError, load_logged_model
 from pinowave.tracking.settings import DEFAULT_TRACKING_URI, resolve_tracking_uri, ui_command
 from pinowave.training.module import load_checkpoint
-from pinowave.training.runner import fit_from_config
+from pinowave.workflows.runner import fit_from_config
 
 TEST_SAMPLES = [i for i, s in enumerate(SPLITS) if s == 2]
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"

@@ -12,14 +12,14 @@ import torch
 import yaml
 from _training_fixtures import tiny_config, write_config
 
-import pinowave.training.runner as runner
+import pinowave.workflows.runner as runner
 from pinowave.data.layout import StoreError
 from pinowave.models import PINOError
-from pinowave.training.cli import FitResult
 from pinowave.tuning.errors import StudyFileError
 from pinowave.tuning.objective import StudyCannotRun, TrialContext, TrialFailure
 from pinowave.tuning.spec import load_study_spec
 from pinowave.tuning.training import DivergenceGuard, check_training_config, train_trial
+from pinowave.workflows.fit import FitResult
 
 
 def study(tmp_path: Path, tracking_uri: str | None = None, **changes) -> Path:

@@ -129,7 +129,7 @@ def forecast(
         ForecastError, StoreError, CheckpointError, ModelLoadError: one line, nothing written.
     """
     from pinowave.data.output_files import check_output_path
-    from pinowave.training.reconstruct import load_model_and_data
+    from pinowave.workflows.reconstruct import load_model_and_data
 
     out_path, input_path = Path(out), Path(input)
     _check_settings(horizon, order, batch_size, energy_fraction, score, experiment, max_wavenumber, time_step)

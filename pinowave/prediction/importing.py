@@ -114,7 +114,7 @@ def prepare_record(
     given = {"nx": nx, "dx": dx, "nt": nt, "dt": dt, "depth": depth}
     reconstructor, layout = None, None
     if model is not None:
-        from pinowave.training.reconstruct import load_reconstructor
+        from pinowave.workflows.reconstruct import load_reconstructor
 
         reconstructor, layout, _ = load_reconstructor(model, tracking_uri)
         grid, expected = model_grid(layout, model)

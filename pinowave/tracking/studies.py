@@ -1,7 +1,7 @@
 """The MLflow side of a study: one parent run, one nested child run per trial.
 
 The child runs are the training runs themselves, created by
-:func:`pinowave.training.runner.fit_from_config` under the parent's id (tag
+:func:`pinowave.workflows.runner.fit_from_config` under the parent's id (tag
 ``mlflow.parentRunId``) and tagged with the study name and trial number. After each trial this
 module adds what only the study knows to the child (objective, Optuna state, failure reason),
 creates a small failed child for a trial that failed before its training run existed (so the

@@ -1,7 +1,9 @@
-"""Training: the physics-informed loss, the LightningModule, the command line and a Python API.
+"""Training: the physics-informed loss, the LightningModule and the reconstructor.
 
 ``import pinowave.training.loss`` stays free of Lightning; the Lightning-based names below are
-imported on first use.
+imported on first use. The commands that train and test (LightningCLI with MLflow tracking)
+and their Python API live one layer up, in :mod:`pinowave.workflows`, so that this package
+imports nothing of ``tracking``.
 """
 
 from __future__ import annotations
@@ -12,9 +14,6 @@ from typing import Any
 _LAZY = {
     "PINOModule": "pinowave.training.module",
     "WaveReconstructor": "pinowave.training.reconstructor",
-    "FitResult": "pinowave.training.cli",
-    "PinowaveCLI": "pinowave.training.cli",
-    "fit_from_config": "pinowave.training.runner",
     "TrainingConfigError": "pinowave.training.errors",
     "ReconstructionError": "pinowave.training.errors",
 }

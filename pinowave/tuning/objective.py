@@ -2,7 +2,7 @@
 
 An objective is ``objective(trial, context) -> TrialResult``. The objective of every
 ``pinowave sweep``, :func:`pinowave.tuning.training.train_trial`, calls
-:func:`pinowave.training.runner.fit_from_config` with the study's fixed overrides plus the
+:func:`pinowave.workflows.runner.fit_from_config` with the study's fixed overrides plus the
 trial's parameters, a pruning callback and a divergence guard, and turns what can go wrong into
 a :class:`TrialFailure` with a kind and a one-line reason:
 

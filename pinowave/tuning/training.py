@@ -24,7 +24,6 @@ from optuna_integration import PyTorchLightningPruningCallback
 
 from pinowave.tracking.settings import resolve_tracking_uri
 from pinowave.tracking.studies import MLFLOW_RUN_ATTR, trial_run_name, trial_tags
-from pinowave.training.cli import PinowaveCLI, one_line
 from pinowave.training.errors import TrainingConfigError
 from pinowave.tuning.errors import StudyFileError
 from pinowave.tuning.objective import (
@@ -36,6 +35,7 @@ from pinowave.tuning.objective import (
 )
 from pinowave.tuning.report import EPOCHS, N_WEIGHTS
 from pinowave.tuning.spec import ParamValue, StudySpec, check_config_keys, flatten_keys
+from pinowave.workflows.fit import PinowaveCLI, one_line
 
 # objective.metric -> (what Lightning logs per validation epoch, FitResult metric at the best epoch)
 OBJECTIVE_KEYS = {
@@ -141,7 +141,7 @@ class DivergenceGuard(Callback):
 
 
 def train_trial(trial: optuna.Trial, context: TrialContext) -> TrialResult:
-    """Train one trial with :func:`pinowave.training.runner.fit_from_config`.
+    """Train one trial with :func:`pinowave.workflows.runner.fit_from_config`.
 
     The trial's MLflow run is a child of the study's parent run, named
     ``<study>-trial-<number>`` and tagged with the study name and trial number.
@@ -155,7 +155,7 @@ def train_trial(trial: optuna.Trial, context: TrialContext) -> TrialResult:
     from pinowave.data.layout import StoreError
     from pinowave.models import PINOError
     from pinowave.training.loss import LossInputError
-    from pinowave.training.runner import fit_from_config
+    from pinowave.workflows.runner import fit_from_config
 
     spec = context.spec
     monitor, best_key = OBJECTIVE_KEYS[spec.objective.metric]

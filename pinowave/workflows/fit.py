@@ -1,7 +1,7 @@
 """``pinowave fit|validate|test|predict``: the LightningCLI of pinowave.
 
 One entry point for the shell and the tests (``main(["fit", "--config", ...])``) and, with
-``run=False``, for :func:`pinowave.training.runner.fit_from_config`, so every way of training
+``run=False``, for :func:`pinowave.workflows.runner.fit_from_config`, so every way of training
 runs the same code.
 
 On top of Lightning's CLI the config has:

@@ -2,7 +2,7 @@
 
 Example::
 
-    from pinowave.training.runner import fit_from_config
+    from pinowave.workflows.runner import fit_from_config
 
     result = fit_from_config(
         "conf/quickstart.yaml",
@@ -26,8 +26,8 @@ import yaml
 from lightning.pytorch import Callback
 
 from pinowave.configs import ConfigNotFound
-from pinowave.training.cli import FitResult, PinowaveCLI, config_error
 from pinowave.training.errors import TrainingConfigError
+from pinowave.workflows.fit import FitResult, PinowaveCLI, config_error
 
 __all__ = ["FitResult", "fit_from_config"]
 
@@ -60,7 +60,7 @@ def fit_from_config(
             the config's ``test_after_fit`` also turns this on.
 
     Returns:
-        The :class:`~pinowave.training.cli.FitResult` of the run.
+        The :class:`~pinowave.workflows.fit.FitResult` of the run.
 
     Raises:
         TrainingConfigError: An invalid config file, key, value or override (one line).
