@@ -1,0 +1,134 @@
+"""How the HOSM time step changes the generator's synthetic truth, and what it costs.
+
+For chosen seas of a generation config (default: the paper's), runs the generator's own
+simulation (``pinowave.data.generate.simulate_periodic``: initial sea, relaxation with the
+ramp, record and future, all modes, no stabilisation) once as a reference (float64, a small
+step) and once per step to compare (in the config's dtype), and prints, per sea, the SSP of
+each run against the reference over the saved window, for the fields low-passed to
+``k <= B k_p`` (issue 9's measure: the energetic waves) and unfiltered, over the record and
+over the future separately; and each run's wall time, side by side in this process.
+
+    python benchmarks/hosm_step_fidelity.py --steps 0.1 0.2 \\
+        --seas 100:0.05 100:0.10 100:0.13 150:0.05 150:0.10 150:0.11 200:0.05 200:0.10 200:0.12 \\
+        --untouched-in data/paper.h5 --replicates 2
+
+``--untouched-in FILE`` keeps only samples that ``FILE`` (generated from the same config)
+records at stabilisation level 0: the seas the all-mode run survives, where issue 9's
+fidelity target applies. A sample whose run diverges is reported as such.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import time
+
+import numpy as np
+import torch
+
+from pinowave.data.generate import load_config, plan_samples, simulate_periodic
+from pinowave.metrics import ssp
+
+
+def low_passed(field: torch.Tensor, dx: float, max_wavenumber: float | None) -> torch.Tensor:
+    """Field ``(b, nx, nt)`` on the periodic domain without its modes above ``max_wavenumber`` [rad/m]."""
+    if max_wavenumber is None:
+        return field
+    nx = field.shape[-2]
+    spectrum = torch.fft.rfft(field, dim=-2)
+    k = 2 * math.pi * torch.fft.rfftfreq(nx, d=dx, dtype=torch.float64)
+    spectrum[..., k > max_wavenumber, :] = 0
+    return torch.fft.irfft(spectrum, n=nx, dim=-2)
+
+
+def untouched_indices(path: str) -> set[int]:
+    from pinowave.data.reader import WaveStore
+
+    store = WaveStore(path)
+    if store.stabilization_level is None:
+        raise SystemExit(f"{path}: no stabilisation record (a schema-1 file)")
+    return {int(index) for index in np.flatnonzero(store.stabilization_level == 0)}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--config", default="paper", help="generation config (packaged name or YAML)")
+    parser.add_argument("--seas", nargs="+", required=True, help="LP:EPS pairs of the config's design")
+    parser.add_argument("--replicates", type=int, default=2, help="samples per sea (the first ones that qualify)")
+    parser.add_argument("--steps", type=float, nargs="+", default=[0.1, 0.2], help="HOSM steps to compare [s]")
+    parser.add_argument("--reference-step", type=float, default=0.05)
+    parser.add_argument("--reference-dtype", default="float64")
+    parser.add_argument("--bands", type=float, nargs="+", default=[5.0, 2.0], help="low-pass cutoffs in k_p")
+    parser.add_argument("--untouched-in", default=None, help="a file of the same config: keep its level-0 samples")
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+
+    config = load_config(args.config)
+    plan = plan_samples(config)
+    keep = untouched_indices(args.untouched_in) if args.untouched_in else None
+    grid = config.grid
+    record = slice(0, grid.n_steps_out)
+    future = slice(grid.n_steps_out, None)
+
+    seas = [tuple(float(v) for v in sea.split(":")) for sea in args.seas]
+    by_lp: dict[float, list] = {}
+    for lp, eps in seas:
+        chosen = [
+            s
+            for s in plan
+            if math.isclose(s.peak_wavelength, lp) and math.isclose(s.steepness, eps) and (keep is None or s.index in keep)
+        ][: args.replicates]
+        if not chosen:
+            print(f"Lp = {lp:g} m, eps = {eps:g}: no qualifying sample")
+        by_lp.setdefault(lp, []).extend(chosen)
+
+    variants = [("reference", args.reference_step, args.reference_dtype)] + [
+        (f"dt {step:g}", step, config.dtype) for step in args.steps
+    ]
+    header = "Lp     eps   sample  variant      " + "  ".join(
+        f"rec<{b:g}kp  fut<{b:g}kp" for b in args.bands
+    ) + "  rec full  fut full"
+    print(header)
+    totals = {name: 0.0 for name, _, _ in variants}
+    for lp, samples in by_lp.items():
+        if not samples:
+            continue
+        k_p = 2 * math.pi / lp
+        runs = {}
+        for name, step, dtype in variants:
+            variant = dataclasses.replace(config, dtype=dtype, physics=dataclasses.replace(config.physics, dt=step))
+            started = time.perf_counter()
+            report = simulate_periodic(variant, samples)
+            totals[name] += time.perf_counter() - started
+            runs[name] = report
+        reference = runs["reference"]
+        for name, _, _ in variants[1:]:
+            report = runs[name]
+            for row, sample in enumerate(samples):
+                if bool(report.diverged[row]) or bool(reference.diverged[row]):
+                    which = "run" if bool(report.diverged[row]) else "reference"
+                    print(f"{lp:5.0f} {sample.steepness:5.2f} {sample.index:6d}  {name:<11}  {which} diverged")
+                    continue
+                cells = []
+                for band in [*args.bands, None]:
+                    cutoff = None if band is None else band * k_p
+                    pair = [
+                        low_passed(r.eta[row : row + 1].double(), grid.dx, cutoff)[..., : grid.saved_points, :]
+                        for r in (report, reference)
+                    ]
+                    cells.append(float(ssp(pair[0][..., record], pair[1][..., record])))
+                    cells.append(float(ssp(pair[0][..., future], pair[1][..., future])))
+                print(
+                    f"{lp:5.0f} {sample.steepness:5.2f} {sample.index:6d}  {name:<11}  "
+                    + "  ".join(f"{value:9.2e}" for value in cells)
+                )
+    print("wall time per variant [s]: " + ", ".join(f"{name}: {seconds:.1f}" for name, seconds in totals.items()))
+    base = variants[1][0]
+    for name, _, _ in variants[2:]:
+        print(f"{name} / {base}: {totals[name] / totals[base]:.2f}")
+
+
+if __name__ == "__main__":
+    main()
