@@ -1,26 +1,11 @@
-"""Workflows: ``pinowave fit|validate|test|predict`` (LightningCLI), ``pinowave reconstruct``
-and ``fit_from_config``, their Python API.
+"""Workflows: what joins training (``pinowave.training``) to tracking (``pinowave.tracking``).
 
-They join training (``pinowave.training``) and tracking (``pinowave.tracking``): this package
-sits above both, so that neither imports the other's way round. Names are imported on first
-use (Lightning and MLflow are slow to import).
+- :mod:`pinowave.workflows.fit`: ``pinowave fit|validate|test|predict`` (``PinowaveCLI``,
+  LightningCLI with the MLflow run), ``FitResult``;
+- :mod:`pinowave.workflows.runner`: ``fit_from_config``, the same from Python;
+- :mod:`pinowave.workflows.reconstruct`: ``pinowave reconstruct`` and
+  ``load_model_and_data``, which ``forecast`` and ``stream`` reuse.
+
+This package sits above both, so that neither imports the other. Import the module you
+need (Lightning and MLflow are slow to import, and ``reconstruct`` needs neither at once).
 """
-
-from __future__ import annotations
-
-import importlib
-from typing import Any
-
-_LAZY = {
-    "FitResult": "pinowave.workflows.fit",
-    "PinowaveCLI": "pinowave.workflows.fit",
-    "fit_from_config": "pinowave.workflows.runner",
-}
-
-__all__ = sorted(_LAZY)
-
-
-def __getattr__(name: str) -> Any:
-    if name in _LAZY:
-        return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
