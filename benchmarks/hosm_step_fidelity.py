@@ -15,6 +15,14 @@ over the future separately; and each run's wall time, side by side in this proce
 ``--untouched-in FILE`` keeps only samples that ``FILE`` (generated from the same config)
 records at stabilisation level 0: the seas the all-mode run survives, where issue 9's
 fidelity target applies. A sample whose run diverges is reported as such.
+
+    python benchmarks/hosm_step_fidelity.py --compare-files NEW.h5 OLD.h5
+
+compares two generated files of the same design sample by sample instead: per (Lp, eps),
+the largest SSP of eta over the record and over the future (saved window, all
+wavenumbers) among the samples both left untouched, and the samples whose stabilisation
+level differs. With OLD generated at a step whose own error is known to be small, this
+is the fidelity of NEW's step on every sample of the design.
 """
 
 from __future__ import annotations
@@ -51,10 +59,48 @@ def untouched_indices(path: str) -> set[int]:
     return {int(index) for index in np.flatnonzero(store.stabilization_level == 0)}
 
 
+def compare_files(new_path: str, old_path: str) -> None:
+    """Print the per-(Lp, eps) table of ``--compare-files``."""
+    from pinowave.data.reader import WaveStore
+
+    new, old = WaveStore(new_path), WaveStore(old_path)
+    meta = new.metadata
+    if len(new) != len(old) or not np.array_equal(meta.seed, old.metadata.seed):
+        raise SystemExit(f"{new_path} and {old_path} do not hold the same samples")
+    fields = ["eta", "eta_future"] if new.has_future and old.has_future else ["eta"]
+    both_untouched = (new.stabilization_level == 0) & (old.stabilization_level == 0)
+    changed = np.flatnonzero(new.stabilization_level != old.stabilization_level)
+    worst: dict[tuple[float, float], list[float]] = {}
+    all_values = {name: [] for name in fields}
+    for index in np.flatnonzero(both_untouched):
+        key = (float(meta.peak_wavelength[index]), float(meta.steepness[index]))
+        a, b = new.read(int(index), fields), old.read(int(index), fields)
+        values = [float(ssp(torch.from_numpy(a[n]).double(), torch.from_numpy(b[n]).double())) for n in fields]
+        for name, value in zip(fields, values):
+            all_values[name].append(value)
+        worst[key] = [max(pair) for pair in zip(worst.get(key, values), values)]
+    print(f"{int(both_untouched.sum())} samples untouched in both files; largest SSP per sea ({' / '.join(fields)}):")
+    lps = sorted({lp for lp, _ in worst})
+    steepnesses = sorted({eps for _, eps in worst})
+    print("Lp [m] | " + " | ".join(f"eps {eps:.2f}" for eps in steepnesses))
+    for lp in lps:
+        cells = [" / ".join(f"{v:.1e}" for v in worst[(lp, eps)]) if (lp, eps) in worst else "-" for eps in steepnesses]
+        print(f"{lp:.0f} | " + " | ".join(cells))
+    for name, values in all_values.items():
+        print(f"{name}: median {np.median(values):.1e}, max {np.max(values):.1e}, above 5e-3: {int((np.array(values) > 5e-3).sum())}")
+    print(f"stabilisation level differs on {changed.size} samples")
+    for index in changed:
+        print(
+            f"  sample {index}: Lp {meta.peak_wavelength[index]:.0f} m, eps {meta.steepness[index]:.2f}: "
+            f"level {old.stabilization_level[index]} -> {new.stabilization_level[index]}"
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--config", default="paper", help="generation config (packaged name or YAML)")
-    parser.add_argument("--seas", nargs="+", required=True, help="LP:EPS pairs of the config's design")
+    parser.add_argument("--seas", nargs="+", help="LP:EPS pairs of the config's design")
+    parser.add_argument("--compare-files", nargs=2, metavar=("NEW", "OLD"), help="compare two generated files")
     parser.add_argument("--replicates", type=int, default=2, help="samples per sea (the first ones that qualify)")
     parser.add_argument("--steps", type=float, nargs="+", default=[0.1, 0.2], help="HOSM steps to compare [s]")
     parser.add_argument("--reference-step", type=float, default=0.05)
@@ -64,6 +110,11 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    if args.compare_files:
+        compare_files(*args.compare_files)
+        return
+    if not args.seas:
+        parser.error("--seas is required (or --compare-files)")
 
     config = load_config(args.config)
     plan = plan_samples(config)

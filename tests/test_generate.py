@@ -29,6 +29,7 @@ from pinowave.data.generate import (
 )
 from pinowave.data.layout import StoreError
 from pinowave.data.reader import WaveStore
+from pinowave.metrics import ssp
 from pinowave.physics.hosm import SimulationDiverged
 from pinowave.sensors import buoy_indices, shadow_mask
 
@@ -128,6 +129,18 @@ def test_quickstart_config_fits_the_pino_padding():
         ),
         ({"physics": {"max_wavenumber_factor": 0.5}}, "physics.max_wavenumber_factor = 0.5: must be a number > 1"),
         ({"physics": {"dt": 0.3}}, "grid.dt_out = 0.5: not a multiple of the HOSM step physics.dt = 0.3 s"),
+        ({"physics": {"steep_dt": 0.25}}, "physics.steep_from = None: must be set together with physics.steep_dt"),
+        ({"physics": {"steep_from": 0.1}}, "physics.steep_dt = None: must be set together with physics.steep_from"),
+        (
+            {"physics": {"steep_dt": 0.3, "steep_from": 0.05}},
+            "physics.steep_dt = 0.3: does not divide grid.dt_out = 0.5 s",
+        ),
+        (
+            {"physics": {"dt": 0.25, "steep_dt": 0.5, "steep_from": 0.05}},
+            "physics.steep_dt = 0.5: longer than physics.dt = 0.25 s",
+        ),
+        ({"physics": {"steep_dt": 0.25, "steep_from": 1.5}}, r"physics.steep_from = 1.5: must lie in \(0, 1\)"),
+        ({"physics": {"steep_dt": -0.25, "steep_from": 0.1}}, "physics.steep_dt = -0.25: must be a positive number"),
         ({"grid": {"saved_points": 65}}, "grid.saved_points = 65: more than grid.n_points = 64"),
         ({"split": {"train": 0.7}}, "split = .*: fractions sum to 1.1, not 1"),
         (
@@ -261,6 +274,30 @@ def test_batches_share_a_peak_wavelength(tiny_config):
     assert sorted(s.index for batch in batches for s in batch) == list(range(len(samples)))
     for batch in batches:
         assert len(batch) <= tiny_config.batch_size and len({s.peak_wavelength for s in batch}) == 1
+
+
+def test_steep_seas_take_their_own_step_and_the_others_are_untouched(tiny_config, tiny_reference, tmp_path):
+    # TINY's steps: the default 0.5 / 3 s for every sea; here eps >= 0.05 takes 0.125 s.
+    config = GenerationConfig.from_dict(_merge(TINY, {"physics": {"steep_dt": 0.125, "steep_from": 0.05}}), "steep")
+    samples = plan_samples(config)
+    batches = plan_batches(config, samples)
+    assert sorted(s.index for batch in batches for s in batch) == list(range(len(samples)))
+    for batch in batches:
+        assert len({config.physics.time_step(s.steepness) for s in batch}) == 1
+    assert config.physics.time_step(0.08) == 0.125 and config.physics.time_step(0.03) is None
+    with pytest.raises(ValueError, match="one HOSM step"):
+        generate.simulate_periodic(config, [s for s in samples if s.peak_wavelength == 100.0])
+
+    path = generate_dataset(config, tmp_path / "steep.h5", progress=False).path
+    finer, reference = WaveStore(path), WaveStore(tiny_reference)
+    for sample in samples:
+        eta, eta_reference = finer.read(sample.index, "eta")["eta"], reference.read(sample.index, "eta")["eta"]
+        if sample.steepness < 0.05:
+            np.testing.assert_array_equal(eta, eta_reference)
+        else:
+            # another step, the same sea: they differ by the time-stepping error only
+            difference = float(ssp(torch.from_numpy(eta).double(), torch.from_numpy(eta_reference).double()))
+            assert 0 < difference < 1e-4
 
 
 # ---------------------------------------------------------------- end to end

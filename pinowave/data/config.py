@@ -166,6 +166,13 @@ class PhysicsConfig:
         dt: Largest internal HOSM time step [s], or None for the solver's default (1/20 of
             the period of the shortest kept wave); the solver shortens it to divide
             ``grid.dt_out``, so a given value must divide ``grid.dt_out``.
+        steep_dt: The step [s] of the seas at least ``steep_from`` steep (None: every sea
+            takes ``dt``); must divide ``grid.dt_out`` and be at most ``dt``. The error of
+            the fourth-order time stepping grows with the steepness (about as eps^3.5 dt^4,
+            docs/physics.md), so the gentle seas may take a longer step than the steep ones
+            at the same fidelity. Samples of different steps never share a batch.
+        steep_from: Steepness eps = k_p Hs / 2 from which a sea takes ``steep_dt``, in
+            (0, 1); set together with ``steep_dt``.
         max_wavenumber_factor: Optional low-pass of every simulation, k <= factor * k_p
             (None, the default: every mode of the grid). It changes how the energetic waves
             evolve (at 8 k_p, SSP 4e-2 below 5 k_p against the all-mode run after 100 s at
@@ -179,8 +186,16 @@ class PhysicsConfig:
     relaxation_periods: float = 20.0
     ramp_periods: float = 5.0
     dt: float | None = None
+    steep_dt: float | None = None
+    steep_from: float | None = None
     max_wavenumber_factor: float | None = None
     stabilization: StabilizationConfig = field(default_factory=StabilizationConfig)
+
+    def time_step(self, steepness: float) -> float | None:
+        """The HOSM step [s] of a sea of steepness eps (None: the solver's default)."""
+        if self.steep_dt is not None and steepness >= self.steep_from - 1e-9:
+            return self.steep_dt
+        return self.dt
 
     def simulated_wavenumber(self, grid: GridConfig, peak_wavelength: float) -> float:
         """Largest wavenumber the simulation keeps [rad/m]: the grid's last mode below
@@ -447,6 +462,17 @@ class GenerationConfig:
             _positive(fail, "physics.dt", physics.dt)
             if not _is_multiple(grid.dt_out, physics.dt):
                 fail("grid.dt_out", grid.dt_out, f"not a multiple of the HOSM step physics.dt = {physics.dt:g} s")
+        if (physics.steep_dt is None) != (physics.steep_from is None):
+            given, missing = ("steep_dt", "steep_from") if physics.steep_from is None else ("steep_from", "steep_dt")
+            fail(f"physics.{missing}", None, f"must be set together with physics.{given}")
+        if physics.steep_dt is not None:
+            _positive(fail, "physics.steep_dt", physics.steep_dt)
+            if not _is_multiple(grid.dt_out, physics.steep_dt):
+                fail("physics.steep_dt", physics.steep_dt, f"does not divide grid.dt_out = {grid.dt_out:g} s")
+            if physics.dt is not None and physics.steep_dt > physics.dt:
+                fail("physics.steep_dt", physics.steep_dt, f"longer than physics.dt = {physics.dt:g} s")
+            if not _is_number(physics.steep_from) or not 0 < physics.steep_from < 1:
+                fail("physics.steep_from", physics.steep_from, "must lie in (0, 1)")
 
         sensors = self.sensors
         if sensors.buoy_positions is None:

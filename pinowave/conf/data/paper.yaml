@@ -24,7 +24,9 @@ physics:
   truncation: consistent  # West et al. (1987), as HOS-ocean
   relaxation_periods: 20.0
   ramp_periods: 5.0       # Dommermuth ramp time constant T_a in Tp (our choice: "a few Tp")
-  dt: null                # HOSM's default step (1/20 of the shortest kept wave's period)
+  dt: 0.2                 # s, HOSM step of the seas up to eps = 0.09: SSP <= 3.2e-3 against 0.1 s on every untouched sample (docs/physics.md, "The generator's time step")
+  steep_dt: 0.1           # s, the step of the steeper seas, where 0.2 s gives up to 1e-2 on a nearly breaking sample
+  steep_from: 0.10        # eps from which a sea takes steep_dt
   max_wavenumber_factor: null  # all modes: a low-pass changes the energetic waves' dynamics (docs/physics.md)
   stabilization:          # only for a sample that diverges with all modes (docs/physics.md, "Steep seas")
     enabled: true
@@ -47,6 +49,6 @@ split:
   val: 0.2
   test: 0.2
   seed: 0
-batch_size: 48            # samples of one Lp per batch: 96 per Lp = 2 batches; the steep half (eps >= 0.08) is one batch, so its stabilised samples are re-run together (docs/physics.md, "Performance")
+batch_size: 64            # samples of one Lp and one step per batch: per Lp, eps 0.02-0.09 (64) at 0.2 s and eps 0.10-0.13 (32) at 0.1 s, two batches; the steep one's stabilised samples are re-run together (docs/physics.md, "Performance")
 dtype: float32           # all-mode float32 agrees with float64 to SSP 3e-4..1.1e-3 at eps 0.13 (docs/physics.md) at half the cost
 device: cpu
