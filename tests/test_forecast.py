@@ -168,7 +168,7 @@ def test_bad_forecast_input_is_one_line_and_writes_nothing(trained_run, tmp_path
 
 def test_scores_against_the_recorded_future_and_the_baselines(trained_run, tmp_path, capsys):  # noqa: F811
     store = write_store(tmp_path / "future.h5", future_steps=20)
-    out = tmp_path / "scored.h5"
+    out = tmp_path / "results" / "scored.h5"  # a folder that does not exist yet
     code, stdout, stderr = _forecast(
         ["--model", trained_run.result.best_checkpoint, "--input", store, "--out", out, "--horizon", 8,
          "--split", "test", "--score", "true", "--tracking_uri", trained_run.tracking_uri, "--experiment", "forecasts"],
@@ -195,3 +195,13 @@ def test_scores_against_the_recorded_future_and_the_baselines(trained_run, tmp_p
     assert [m.step for m in history][:3] == [0, 1, 2] or [m.step for m in history][:3] == [1, 2, 3]
     assert experiment.tags["mlflow.experimentKind"] == "custom_model_development"
     assert {a.path for a in client.list_artifacts(run.info.run_id)} >= {"scored.h5.skill.csv", "scored.h5.panel.png"}
+
+    # a skill table left from an earlier run is refused before any work, in one line
+    out.unlink()
+    code, _, stderr = _forecast(
+        ["--model", trained_run.result.best_checkpoint, "--input", store, "--out", out, "--horizon", 8,
+         "--split", "test", "--score", "true"],
+        capsys,
+    )
+    assert code == 2 and len(stderr.strip().splitlines()) == 1
+    assert "scored.h5.skill.csv: already exists" in stderr and not out.exists()

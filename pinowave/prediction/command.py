@@ -134,6 +134,8 @@ def forecast(
     out_path, input_path = Path(out), Path(input)
     _check_settings(horizon, order, batch_size, energy_fraction, score, experiment, max_wavenumber, time_step)
     check_output_path(out_path, overwrite=overwrite)
+    if score:  # the skill files beside it are written at the end: refuse them before any work
+        _check_skill_paths(out_path, overwrite)
     if input_path.exists() and out_path.exists() and out_path.resolve() == input_path.resolve():
         raise ForecastError(f"{out_path}: the output would overwrite the input")
     if experiment is not None:  # the scores are logged at the end: a dead server is found first
@@ -374,15 +376,20 @@ def _skill_paths(out: Path) -> tuple[Path, Path, Path]:
     )
 
 
+def _check_skill_paths(out: Path, overwrite: bool) -> None:
+    for path in _skill_paths(out):
+        if path.exists() and not overwrite:
+            raise ForecastError(f"{path}: already exists; pass --overwrite true to replace it")
+
+
 def _write_scores(out: Path, summary: ForecastSummary, arrays: dict, first_future: np.ndarray, overwrite: bool) -> None:
-    """The skill table and its two figures next to the forecast file."""
+    """The skill table and its two figures next to the forecast file (whose folder may not exist yet)."""
     from pinowave.tracking.callback import write_table
     from pinowave.tracking.figures import forecast_panel, forecast_skill_curves
 
+    _check_skill_paths(out, overwrite)
     table_path, curves_path, panel_path = _skill_paths(out)
-    for path in (table_path, curves_path, panel_path):
-        if path.exists() and not overwrite:
-            raise ForecastError(f"{path}: already exists; pass --overwrite true to replace it")
+    table_path.parent.mkdir(parents=True, exist_ok=True)
     write_table(summary.skill, table_path)
     forecast_skill_curves(summary.skill, summary.reconstruction_ssp, curves_path)
     forecast_panel(
