@@ -37,17 +37,19 @@ import torch
 
 from pinowave.data.generate import load_config, plan_samples, simulate_periodic
 from pinowave.metrics import ssp
+from pinowave.physics.spectral import wavenumbers
 
 
-def low_passed(field: torch.Tensor, dx: float, max_wavenumber: float | None) -> torch.Tensor:
-    """Field ``(b, nx, nt)`` on the periodic domain without its modes above ``max_wavenumber`` [rad/m]."""
-    if max_wavenumber is None:
-        return field
+def band_limited(field: torch.Tensor, dx: float, cutoffs: list[float | None]) -> list[torch.Tensor]:
+    """Field ``(..., nx, nt)`` on the periodic domain without its modes above each cutoff
+    [rad/m] (None: unfiltered), from one transform."""
     nx = field.shape[-2]
     spectrum = torch.fft.rfft(field, dim=-2)
-    k = 2 * math.pi * torch.fft.rfftfreq(nx, d=dx, dtype=torch.float64)
-    spectrum[..., k > max_wavenumber, :] = 0
-    return torch.fft.irfft(spectrum, n=nx, dim=-2)
+    k = wavenumbers(nx, dx, dtype=torch.float64)
+    return [
+        field if cutoff is None else torch.fft.irfft(spectrum * (k <= cutoff)[:, None], n=nx, dim=-2)
+        for cutoff in cutoffs
+    ]
 
 
 def untouched_indices(path: str) -> set[int]:
@@ -163,14 +165,14 @@ def main() -> None:
                     print(f"{lp:5.0f} {sample.steepness:5.2f} {sample.index:6d}  {name:<11}  {which} diverged")
                     continue
                 cells = []
-                for band in [*args.bands, None]:
-                    cutoff = None if band is None else band * k_p
-                    pair = [
-                        low_passed(r.eta[row : row + 1].double(), grid.dx, cutoff)[..., : grid.saved_points, :]
-                        for r in (report, reference)
-                    ]
-                    cells.append(float(ssp(pair[0][..., record], pair[1][..., record])))
-                    cells.append(float(ssp(pair[0][..., future], pair[1][..., future])))
+                cutoffs = [band * k_p for band in args.bands] + [None]
+                run_bands, reference_bands = (
+                    band_limited(r.eta[row].double(), grid.dx, cutoffs) for r in (report, reference)
+                )
+                for ours, theirs in zip(run_bands, reference_bands):
+                    ours, theirs = ours[: grid.saved_points], theirs[: grid.saved_points]
+                    cells.append(float(ssp(ours[:, record], theirs[:, record])))
+                    cells.append(float(ssp(ours[:, future], theirs[:, future])))
                 print(
                     f"{lp:5.0f} {sample.steepness:5.2f} {sample.index:6d}  {name:<11}  "
                     + "  ".join(f"{value:9.2e}" for value in cells)
