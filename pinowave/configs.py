@@ -15,12 +15,22 @@ takes either a file path or a packaged name::
 An existing file always wins over a name. A value that is neither is one line naming what
 was looked for and the packaged names.
 
-This module imports nothing of pinowave, so every layer may use it.
+The config dataclasses of every layer declare their value constraints with their types
+(``Annotated[float, POSITIVE]``, :class:`Constraint`); :func:`check_declared` applies them, so
+only the checks that relate several fields are written by hand.
+
+This module imports nothing of pinowave but its error base, so every layer may use it.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import math
 import os
+import typing
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
@@ -29,8 +39,19 @@ import yaml
 from pinowave.errors import PinowaveError
 
 __all__ = [
+    "BOOLEAN",
     "CONFIG_FOLDERS",
+    "FINITE",
+    "NON_NEGATIVE",
+    "POSITIVE",
     "ConfigNotFound",
+    "Constraint",
+    "at_least",
+    "check_declared",
+    "is_number",
+    "one_of",
+    "show_value",
+    "within",
     "packaged_configs",
     "read_yaml_file",
     "resolve_config",
@@ -154,3 +175,104 @@ def read_yaml_file(path: str | os.PathLike[str], error: type[PinowaveError], wha
         mark = getattr(failure, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
         raise error(f"{source}: not valid YAML{where}") from None
+
+
+# ----------------------------------------------------------------------------- constraints
+
+
+def is_number(value: Any) -> bool:
+    """An int or a float, not a bool (YAML's ``true`` is no number)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def show_value(value: Any) -> str:
+    """A value as a config message shows it: floats rounded to 12 digits, lists as JSON."""
+    if isinstance(value, float):
+        return repr(round(value, 12))
+    if isinstance(value, (list, dict)):
+        return json.dumps(value)
+    return repr(value)
+
+
+@dataclass(frozen=True)
+class Constraint:
+    """A check on one config value, declared with the field's type::
+
+        domain_length: Annotated[float, POSITIVE] = 2000.0
+
+    Attributes:
+        holds: True when the value is acceptable.
+        reason: The end of the one-line message when it is not (``"must be a positive number"``).
+    """
+
+    holds: Callable[[Any], bool]
+    reason: str
+
+
+def _finite(value: Any) -> bool:
+    return is_number(value) and math.isfinite(value)
+
+
+POSITIVE = Constraint(lambda value: _finite(value) and value > 0, "must be a positive number")
+NON_NEGATIVE = Constraint(lambda value: _finite(value) and value >= 0, "must be a non-negative number")
+FINITE = Constraint(_finite, "must be a finite number")
+BOOLEAN = Constraint(lambda value: isinstance(value, bool), "expected true or false")
+
+
+def at_least(minimum: int) -> Constraint:
+    """An integer (not a bool) of at least ``minimum``."""
+    return Constraint(
+        lambda value: isinstance(value, int) and not isinstance(value, bool) and value >= minimum,
+        f"must be an integer >= {minimum}",
+    )
+
+
+def within(
+    low: float, high: float, *, low_open: bool = False, high_open: bool = False, integer: bool = False, note: str = ""
+) -> Constraint:
+    """A finite number (an integer with ``integer``) in the interval from ``low`` to ``high``.
+
+    The message writes the interval as (low, high], [low, high), ... and ends with ``note``.
+    """
+
+    def holds(value: Any) -> bool:
+        if not _finite(value) or (integer and not isinstance(value, int)):
+            return False
+        return (low < value if low_open else low <= value) and (value < high if high_open else value <= high)
+
+    interval = f"{'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+    kind = "be an integer in" if integer else "lie in"
+    return Constraint(holds, f"must {kind} {interval}{note}")
+
+
+def one_of(choices: typing.Iterable[str]) -> Constraint:
+    """One of the given strings."""
+    options = tuple(choices)
+    return Constraint(lambda value: value in options, f"expected one of {', '.join(options)}")
+
+
+def check_declared(instance: Any, fail: Callable[[str, Any, str], typing.NoReturn], prefix: str = "") -> None:
+    """Apply the constraints declared on a dataclass's fields, recursing into nested ones.
+
+    A field annotated ``Annotated[T, constraint]`` is checked; one whose value is None passes
+    (an optional field); the constraint applies to every element of a tuple.
+
+    Args:
+        instance: A dataclass instance.
+        fail: Called with (dotted key, value, reason) at the first violation; must raise.
+        prefix: Dotted path of ``instance`` in the whole config (``"physics."``).
+    """
+    hints = typing.get_type_hints(type(instance), include_extras=True)
+    for item in dataclasses.fields(instance):
+        value = getattr(instance, item.name)
+        key = prefix + item.name
+        if dataclasses.is_dataclass(value):
+            check_declared(value, fail, key + ".")
+            continue
+        constraints = [m for m in getattr(hints[item.name], "__metadata__", ()) if isinstance(m, Constraint)]
+        if value is None or not constraints:
+            continue
+        for element in value if isinstance(value, tuple) else (value,):
+            for constraint in constraints:
+                if not constraint.holds(element):
+                    fail(key, element, constraint.reason)

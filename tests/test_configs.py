@@ -3,16 +3,29 @@ config found beside it; a name that is neither file nor packaged config is one l
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 import subprocess
 import sys
 import zipfile
 from pathlib import Path
+from typing import Annotated
 
 import pytest
 import yaml
 
-from pinowave.configs import ConfigNotFound, packaged_configs, resolve_config, resolve_relative
+from pinowave.configs import (
+    POSITIVE,
+    ConfigNotFound,
+    at_least,
+    check_declared,
+    one_of,
+    packaged_configs,
+    resolve_config,
+    resolve_relative,
+    show_value,
+    within,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -102,3 +115,59 @@ def test_the_wheel_ships_the_configs(tmp_path):
     for expected in ("pinowave/conf/quickstart.yaml", "pinowave/conf/data/paper.yaml", "pinowave/conf/trainer/ddp.yaml",
                      "pinowave/sweeps/quickstart.yaml", "pinowave/tuning/paper_hyperparameter_tables.csv"):
         assert expected in names
+
+
+# ----------------------------------------------------------------------------- declared constraints
+
+
+@dataclasses.dataclass(frozen=True)
+class _Inner:
+    ratio: Annotated[float, within(0.0, 1.0, low_open=True, high_open=True)] = 0.5
+    step: Annotated[float | None, POSITIVE] = None
+
+
+@dataclasses.dataclass(frozen=True)
+class _Outer:
+    count: Annotated[int, at_least(2)] = 2
+    lengths: Annotated[tuple[float, ...], POSITIVE] = (1.0, 2.0)
+    inner: _Inner = dataclasses.field(default_factory=_Inner)
+    free: float = -1.0  # no constraint declared: never checked
+
+
+def _first_violation(instance) -> str | None:
+    found: list[str] = []
+
+    def fail(key, value, reason):
+        found.append(f"{key} = {show_value(value)}: {reason}")
+        raise ValueError(found[-1])
+
+    try:
+        check_declared(instance, fail)
+    except ValueError:
+        return found[0]
+    return None
+
+
+@pytest.mark.parametrize(
+    ("instance", "message"),
+    [
+        (_Outer(), None),
+        (_Outer(count=1), "count = 1: must be an integer >= 2"),
+        (_Outer(count=True), "count = True: must be an integer >= 2"),  # a bool is no integer
+        (_Outer(lengths=(1.0, 0.0, -1.0)), "lengths = 0.0: must be a positive number"),  # the first bad element
+        (_Outer(lengths=(1.0, float("nan"))), "lengths = nan: must be a positive number"),
+        (_Outer(inner=_Inner(ratio=1.0)), "inner.ratio = 1.0: must lie in (0, 1)"),
+        (_Outer(inner=_Inner(step=0.0)), "inner.step = 0.0: must be a positive number"),
+        (_Outer(inner=_Inner(step=None)), None),  # None passes an optional field
+    ],
+)
+def test_declared_constraints_name_the_dotted_key_the_value_and_the_rule(instance, message):
+    assert _first_violation(instance) == message
+
+
+def test_interval_constraints_keep_their_bounds():
+    closed = within(2.0, 100.0)
+    assert closed.holds(2.0) and closed.holds(100.0) and not closed.holds(1.999) and not closed.holds(True)
+    levels = within(1, 8, integer=True)
+    assert levels.holds(8) and not levels.holds(8.0) and levels.reason == "must be an integer in [1, 8]"
+    assert one_of(("a", "b")).reason == "expected one of a, b" and not one_of(("a", "b")).holds("c")

@@ -20,11 +20,23 @@ import os
 import typing
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Annotated, Any
 
 import torch
 
-from pinowave.configs import read_yaml_file
+from pinowave.configs import (
+    BOOLEAN,
+    NON_NEGATIVE,
+    POSITIVE,
+    Constraint,
+    at_least,
+    check_declared,
+    is_number,
+    one_of,
+    read_yaml_file,
+    show_value,
+    within,
+)
 from pinowave.errors import PinowaveError
 from pinowave.physics.constants import PhysicsInputError
 from pinowave.physics.hosm import TRUNCATIONS
@@ -63,12 +75,12 @@ class GridConfig:
             ``dt_out``; 0 for none.
     """
 
-    domain_length: float = 2000.0
-    n_points: int = 512
-    saved_points: int = 500
-    dt_out: float = 0.2
-    n_steps_out: int = 500
-    future_horizon: float = 0.0
+    domain_length: Annotated[float, POSITIVE] = 2000.0
+    n_points: Annotated[int, at_least(8)] = 512
+    saved_points: Annotated[int, at_least(3)] = 500
+    dt_out: Annotated[float, POSITIVE] = 0.2
+    n_steps_out: Annotated[int, at_least(2)] = 500
+    future_horizon: Annotated[float, NON_NEGATIVE] = 0.0
 
     @property
     def dx(self) -> float:
@@ -85,9 +97,9 @@ class GridConfig:
 class SpectrumConfig:
     """JONSWAP-TMA shape parameters (paper Sec. II.C.1)."""
 
-    gamma: float = 3.3
-    sigma_a: float = 0.07
-    sigma_b: float = 0.09
+    gamma: Annotated[float, POSITIVE] = 3.3
+    sigma_a: Annotated[float, POSITIVE] = 0.07
+    sigma_b: Annotated[float, POSITIVE] = 0.09
 
 
 @dataclass(frozen=True)
@@ -101,10 +113,12 @@ class SeaStatesConfig:
         base_seed: Entropy from which every sample's phase seed is derived.
     """
 
-    peak_wavelengths: tuple[float, ...] = tuple(float(v) for v in range(100, 201, 10))
-    steepnesses: tuple[float, ...] = tuple(round(0.02 + 0.01 * i, 10) for i in range(12))
-    samples_per_combination: int = 8
-    base_seed: int = 0
+    peak_wavelengths: Annotated[tuple[float, ...], POSITIVE] = tuple(float(v) for v in range(100, 201, 10))
+    steepnesses: Annotated[tuple[float, ...], within(0.0, MAX_STEEPNESS, low_open=True)] = tuple(
+        round(0.02 + 0.01 * i, 10) for i in range(12)
+    )
+    samples_per_combination: Annotated[int, at_least(1)] = 8
+    base_seed: Annotated[int, at_least(0)] = 0
 
 
 MAX_FILTER_STRENGTH: float = 700.0
@@ -145,12 +159,17 @@ class StabilizationConfig:
             energy is the 8th-order series evaluated without aliasing (docs/physics.md).
     """
 
-    enabled: bool = True
-    filter_strength: float = 36.0
-    filter_order: float = 36.0
-    levels: int = 3
-    cutoff_ratio: float = 0.7
-    energy_tolerance: float | None = 0.01
+    enabled: Annotated[bool, BOOLEAN] = True
+    filter_strength: Annotated[float, within(0.0, MAX_FILTER_STRENGTH, low_open=True)] = 36.0
+    filter_order: Annotated[float, within(2.0, MAX_FILTER_ORDER)] = 36.0
+    levels: Annotated[int, within(1, MAX_STABILIZATION_LEVELS, integer=True)] = 3
+    cutoff_ratio: Annotated[float, within(0.0, 1.0, low_open=True, high_open=True)] = 0.7
+    energy_tolerance: Annotated[float | None, within(0.0, 1.0, low_open=True, note=" or be null")] = 0.01
+
+
+KEEPS_THE_PEAK = Constraint(
+    lambda value: is_number(value) and value > 1.0, "must be a number > 1 (the cutoff must keep the peak) or null"
+)
 
 
 @dataclass(frozen=True)
@@ -181,14 +200,14 @@ class PhysicsConfig:
         stabilization: The per-sample fallback for diverging steep seas.
     """
 
-    order: int = 4
-    truncation: str = "consistent"
-    relaxation_periods: float = 20.0
-    ramp_periods: float = 5.0
-    dt: float | None = None
-    steep_dt: float | None = None
-    steep_from: float | None = None
-    max_wavenumber_factor: float | None = None
+    order: Annotated[int, at_least(1)] = 4
+    truncation: Annotated[str, one_of(TRUNCATIONS)] = "consistent"
+    relaxation_periods: Annotated[float, NON_NEGATIVE] = 20.0
+    ramp_periods: Annotated[float, NON_NEGATIVE] = 5.0
+    dt: Annotated[float | None, POSITIVE] = None
+    steep_dt: Annotated[float | None, POSITIVE] = None
+    steep_from: Annotated[float | None, within(0.0, 1.0, low_open=True, high_open=True)] = None
+    max_wavenumber_factor: Annotated[float | None, KEEPS_THE_PEAK] = None
     stabilization: StabilizationConfig = field(default_factory=StabilizationConfig)
 
     def time_step(self, steepness: float) -> float | None:
@@ -231,7 +250,7 @@ class RadarConfig(RadarInstrument):
         enabled: Whether radar snapshots (and the calibration buoy series) are generated.
     """
 
-    enabled: bool = True
+    enabled: Annotated[bool, BOOLEAN] = True
 
 
 @dataclass(frozen=True)
@@ -246,7 +265,7 @@ class SensorsConfig:
         radar: Radar settings.
     """
 
-    n_buoys: int = 5
+    n_buoys: Annotated[int, at_least(1)] = 5
     buoy_positions: tuple[float, ...] | None = None
     radar: RadarConfig = field(default_factory=RadarConfig)
 
@@ -255,10 +274,10 @@ class SensorsConfig:
 class SplitConfig:
     """Fractions of the train / val / test split, stratified by (Lp, epsilon)."""
 
-    train: float = 0.6
-    val: float = 0.2
-    test: float = 0.2
-    seed: int = 0
+    train: Annotated[float, NON_NEGATIVE] = 0.6
+    val: Annotated[float, NON_NEGATIVE] = 0.2
+    test: Annotated[float, NON_NEGATIVE] = 0.2
+    seed: Annotated[int, at_least(0)] = 0
 
 
 @dataclass(frozen=True)
@@ -285,8 +304,8 @@ class GenerationConfig:
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     sensors: SensorsConfig = field(default_factory=SensorsConfig)
     split: SplitConfig = field(default_factory=SplitConfig)
-    batch_size: int = 16
-    dtype: str = "float64"
+    batch_size: Annotated[int, at_least(1)] = 16
+    dtype: Annotated[str, one_of(DTYPES)] = "float64"
     device: str = "cpu"
 
     # ------------------------------------------------------------------ derived
@@ -361,49 +380,32 @@ class GenerationConfig:
         """
 
         def fail(key: str, value: Any, reason: str) -> typing.NoReturn:
-            raise ConfigError(f"{source}: {key} = {_show(value)}: {reason}")
+            raise ConfigError(f"{source}: {key} = {show_value(value)}: {reason}")
 
+        check_declared(self, fail)
         grid = self.grid
-        _positive(fail, "grid.domain_length", grid.domain_length)
-        _int_at_least(fail, "grid.n_points", grid.n_points, 8)
-        _int_at_least(fail, "grid.saved_points", grid.saved_points, 3)
         if grid.saved_points > grid.n_points:
             fail("grid.saved_points", grid.saved_points, f"more than grid.n_points = {grid.n_points}")
-        _positive(fail, "grid.dt_out", grid.dt_out)
-        _int_at_least(fail, "grid.n_steps_out", grid.n_steps_out, 2)
-        _non_negative(fail, "grid.future_horizon", grid.future_horizon)
         if grid.future_horizon > 0 and not _is_multiple(grid.future_horizon, grid.dt_out):
             fail(
                 "grid.future_horizon",
                 grid.future_horizon,
                 f"cannot be saved: not a multiple of the output step grid.dt_out = {grid.dt_out:g} s",
             )
-        if (
-            not (isinstance(self.depth, (int, float)) and not isinstance(self.depth, bool))
-            or math.isnan(self.depth)
-            or self.depth <= 0
-        ):
+        if not is_number(self.depth) or math.isnan(self.depth) or self.depth <= 0:
             fail("depth", self.depth, "must be a positive number of metres (.inf for deep water)")
 
-        spectrum = self.spectrum
-        _positive(fail, "spectrum.gamma", spectrum.gamma)
-        _positive(fail, "spectrum.sigma_a", spectrum.sigma_a)
-        _positive(fail, "spectrum.sigma_b", spectrum.sigma_b)
-
         states = self.sea_states
-        if not states.peak_wavelengths:
-            fail("sea_states.peak_wavelengths", list(states.peak_wavelengths), "needs at least one value")
-        if not states.steepnesses:
-            fail("sea_states.steepnesses", list(states.steepnesses), "needs at least one value")
         for key, values in (
             ("sea_states.peak_wavelengths", states.peak_wavelengths),
             ("sea_states.steepnesses", states.steepnesses),
         ):
+            if not values:
+                fail(key, list(values), "needs at least one value")
             if len(set(values)) != len(values):
                 fail(key, list(values), "values repeat")
         shortest = MIN_POINTS_PER_WAVELENGTH * grid.dx
         for wavelength in states.peak_wavelengths:
-            _positive(fail, "sea_states.peak_wavelengths", wavelength)
             if wavelength < shortest:
                 fail(
                     "sea_states.peak_wavelengths",
@@ -417,66 +419,21 @@ class GenerationConfig:
                     wavelength,
                     f"longer than the domain (grid.domain_length = {grid.domain_length:g} m)",
                 )
-        for steepness in states.steepnesses:
-            if not _is_number(steepness) or not 0 < steepness <= MAX_STEEPNESS:
-                fail("sea_states.steepnesses", steepness, f"must lie in (0, {MAX_STEEPNESS}]")
-        _int_at_least(fail, "sea_states.samples_per_combination", states.samples_per_combination, 1)
-        _int_at_least(fail, "sea_states.base_seed", states.base_seed, 0)
 
         physics = self.physics
-        _int_at_least(fail, "physics.order", physics.order, 1)
-        if physics.truncation not in TRUNCATIONS:
-            fail("physics.truncation", physics.truncation, f"expected one of {', '.join(TRUNCATIONS)}")
-        _non_negative(fail, "physics.relaxation_periods", physics.relaxation_periods)
-        _non_negative(fail, "physics.ramp_periods", physics.ramp_periods)
-        factor = physics.max_wavenumber_factor
-        if factor is not None and (not _is_number(factor) or not factor > 1.0):
-            fail(
-                "physics.max_wavenumber_factor", factor, "must be a number > 1 (the cutoff must keep the peak) or null"
-            )
-        stabilization = physics.stabilization
-        if not isinstance(stabilization.enabled, bool):
-            fail("physics.stabilization.enabled", stabilization.enabled, "expected true or false")
-        for key, low, high, low_open in (
-            ("filter_strength", 0.0, MAX_FILTER_STRENGTH, True),
-            ("filter_order", 2.0, MAX_FILTER_ORDER, False),
-            ("cutoff_ratio", 0.0, 1.0, True),
-        ):
-            value = getattr(stabilization, key)
-            inside = _is_number(value) and math.isfinite(value) and (low < value if low_open else low <= value)
-            if not inside or not (value < high if key == "cutoff_ratio" else value <= high):
-                interval = f"{'(' if low_open else '['}{low:g}, {high:g}{')' if key == 'cutoff_ratio' else ']'}"
-                fail(f"physics.stabilization.{key}", value, f"must lie in {interval}")
-        tolerance = stabilization.energy_tolerance
-        if tolerance is not None and (not _is_number(tolerance) or not 0 < tolerance <= 1):
-            fail("physics.stabilization.energy_tolerance", tolerance, "must lie in (0, 1] or be null")
-        if isinstance(stabilization.levels, bool) or not isinstance(stabilization.levels, int) or not (
-            1 <= stabilization.levels <= MAX_STABILIZATION_LEVELS
-        ):
-            fail(
-                "physics.stabilization.levels",
-                stabilization.levels,
-                f"must be an integer in [1, {MAX_STABILIZATION_LEVELS}]",
-            )
-        if physics.dt is not None:
-            _positive(fail, "physics.dt", physics.dt)
-            if not _is_multiple(grid.dt_out, physics.dt):
-                fail("grid.dt_out", grid.dt_out, f"not a multiple of the HOSM step physics.dt = {physics.dt:g} s")
+        if physics.dt is not None and not _is_multiple(grid.dt_out, physics.dt):
+            fail("grid.dt_out", grid.dt_out, f"not a multiple of the HOSM step physics.dt = {physics.dt:g} s")
         if (physics.steep_dt is None) != (physics.steep_from is None):
             given, missing = ("steep_dt", "steep_from") if physics.steep_from is None else ("steep_from", "steep_dt")
             fail(f"physics.{missing}", None, f"must be set together with physics.{given}")
         if physics.steep_dt is not None:
-            _positive(fail, "physics.steep_dt", physics.steep_dt)
             if not _is_multiple(grid.dt_out, physics.steep_dt):
                 fail("physics.steep_dt", physics.steep_dt, f"does not divide grid.dt_out = {grid.dt_out:g} s")
             if physics.dt is not None and physics.steep_dt > physics.dt:
                 fail("physics.steep_dt", physics.steep_dt, f"longer than physics.dt = {physics.dt:g} s")
-            if not _is_number(physics.steep_from) or not 0 < physics.steep_from < 1:
-                fail("physics.steep_from", physics.steep_from, "must lie in (0, 1)")
 
         sensors = self.sensors
         if sensors.buoy_positions is None:
-            _int_at_least(fail, "sensors.n_buoys", sensors.n_buoys, 1)
             try:
                 buoy_indices(grid.saved_points, sensors.n_buoys)
             except PhysicsInputError:
@@ -489,7 +446,7 @@ class GenerationConfig:
             if not sensors.buoy_positions:
                 fail("sensors.buoy_positions", [], "needs at least one position (or null for the default layout)")
             for position in sensors.buoy_positions:
-                if not _is_number(position) or not 0 <= position <= (grid.saved_points - 1) * grid.dx:
+                if not is_number(position) or not 0 <= position <= (grid.saved_points - 1) * grid.dx:
                     fail(
                         "sensors.buoy_positions",
                         position,
@@ -503,9 +460,6 @@ class GenerationConfig:
                     f"must be increasing and on distinct grid points (dx = {grid.dx:g} m)",
                 )
         radar = sensors.radar
-        if not isinstance(radar.enabled, bool):
-            fail("sensors.radar.enabled", radar.enabled, "expected true or false")
-        _positive(fail, "sensors.radar.antenna_height", radar.antenna_height)
         highest_hs = max(2 * e / (2 * math.pi / lp) for lp in states.peak_wavelengths for e in states.steepnesses)
         if radar.enabled and radar.antenna_height <= ANTENNA_CLEARANCE_HS * highest_hs:
             fail(
@@ -513,11 +467,6 @@ class GenerationConfig:
                 radar.antenna_height,
                 f"not above {ANTENNA_CLEARANCE_HS:g} Hs = {ANTENNA_CLEARANCE_HS * highest_hs:.3g} m of the highest sea state",
             )
-        for key in ("c1", "c2"):
-            value = getattr(radar, key)
-            if not _is_number(value) or not math.isfinite(value):
-                fail(f"sensors.radar.{key}", value, "must be a finite number")
-        _positive(fail, "sensors.radar.interval", radar.interval)
         try:
             snapshot_stride(grid.dt_out, radar.interval)  # the radar's own rule
         except PhysicsInputError:
@@ -526,11 +475,8 @@ class GenerationConfig:
                 radar.interval,
                 f"not a multiple of the output step grid.dt_out = {grid.dt_out:g} s",
             )
-        _non_negative(fail, "sensors.radar.noise_std", radar.noise_std)
 
         split = self.split
-        for key in ("train", "val", "test"):
-            _non_negative(fail, f"split.{key}", getattr(split, key))
         total = split.train + split.val + split.test
         if abs(total - 1.0) > 1e-9:
             fail(
@@ -538,11 +484,6 @@ class GenerationConfig:
                 {"train": split.train, "val": split.val, "test": split.test},
                 f"fractions sum to {total:g}, not 1",
             )
-        _int_at_least(fail, "split.seed", split.seed, 0)
-
-        _int_at_least(fail, "batch_size", self.batch_size, 1)
-        if self.dtype not in DTYPES:
-            fail("dtype", self.dtype, f"expected one of {', '.join(DTYPES)}")
         try:
             torch.device(self.device)
         except (RuntimeError, TypeError):
@@ -552,36 +493,9 @@ class GenerationConfig:
 # ----------------------------------------------------------------------------- helpers
 
 
-def _show(value: Any) -> str:
-    if isinstance(value, float):
-        return repr(round(value, 12))
-    return (
-        repr(value) if isinstance(value, str) else json.dumps(value) if isinstance(value, (list, dict)) else repr(value)
-    )
-
-
-def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
 def _is_multiple(value: float, step: float) -> bool:
     ratio = value / step
     return round(ratio) >= 1 and abs(round(ratio) * step - value) <= 1e-9 * value
-
-
-def _positive(fail, key: str, value: Any) -> None:
-    if not _is_number(value) or not math.isfinite(value) or value <= 0:
-        fail(key, value, "must be a positive number")
-
-
-def _non_negative(fail, key: str, value: Any) -> None:
-    if not _is_number(value) or not math.isfinite(value) or value < 0:
-        fail(key, value, "must be a non-negative number")
-
-
-def _int_at_least(fail, key: str, value: Any, minimum: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        fail(key, value, f"must be an integer >= {minimum}")
 
 
 def _to_plain(value: Any) -> Any:
@@ -596,7 +510,7 @@ def _expand_values(value: Any, key: str, source: str) -> tuple[float, ...]:
     """A list, a single number, or an inclusive ``{start, stop, step}`` range."""
 
     def fail(reason: str) -> typing.NoReturn:
-        raise ConfigError(f"{source}: {key} = {_show(_to_plain(value))}: {reason}")
+        raise ConfigError(f"{source}: {key} = {show_value(_to_plain(value))}: {reason}")
 
     if isinstance(value, Mapping):
         unknown = sorted(set(value) - {"start", "stop", "step"})
@@ -605,14 +519,14 @@ def _expand_values(value: Any, key: str, source: str) -> tuple[float, ...]:
         if set(value) != {"start", "stop", "step"}:
             fail("a range needs start, stop and step")
         start, stop, step = value["start"], value["stop"], value["step"]
-        if not all(_is_number(v) for v in (start, stop, step)) or step <= 0 or stop < start:
+        if not all(is_number(v) for v in (start, stop, step)) or step <= 0 or stop < start:
             fail("a range needs numbers with step > 0 and stop >= start")
         count = (stop - start) / step
         if abs(count - round(count)) > 1e-6:
             fail("(stop - start) is not a whole number of steps")
         return tuple(round(start + i * step, 10) for i in range(round(count) + 1))
     values = value if isinstance(value, (list, tuple)) else [value]
-    if not all(_is_number(v) for v in values):
+    if not all(is_number(v) for v in values):
         fail("expected a number, a list of numbers or {start, stop, step}")
     return tuple(float(v) for v in values)
 
@@ -620,7 +534,7 @@ def _expand_values(value: Any, key: str, source: str) -> tuple[float, ...]:
 def _build(cls: type, data: Mapping[str, Any], source: str, prefix: str) -> Any:
     """Instantiate the dataclass ``cls`` from a mapping, recursing into nested sections."""
     if not isinstance(data, Mapping):
-        raise ConfigError(f"{source}: {prefix.rstrip('.') or 'config'} must be a mapping, got {_show(data)}")
+        raise ConfigError(f"{source}: {prefix.rstrip('.') or 'config'} must be a mapping, got {show_value(data)}")
     hints = typing.get_type_hints(cls)
     names = [f.name for f in dataclasses.fields(cls)]
     kwargs: dict[str, Any] = {}
@@ -648,7 +562,7 @@ def _convert_scalar(value: Any, hint: Any, key: str, source: str) -> Any:
     base = next((arg for arg in typing.get_args(hint) if arg is not type(None)), hint) if optional else hint
     if value is None and optional:
         return None
-    if base is float and _is_number(value):
+    if base is float and is_number(value):
         return float(value)
     if base is int and isinstance(value, int) and not isinstance(value, bool):
         return value
@@ -659,4 +573,4 @@ def _convert_scalar(value: Any, hint: Any, key: str, source: str) -> Any:
     if base is str and isinstance(value, str):
         return value
     expected = {float: "a number", int: "an integer", bool: "true or false", str: "a string"}.get(base, str(base))
-    raise ConfigError(f"{source}: {key} = {_show(value)}: expected {expected}{' or null' if optional else ''}")
+    raise ConfigError(f"{source}: {key} = {show_value(value)}: expected {expected}{' or null' if optional else ''}")

@@ -26,9 +26,11 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
+from typing import Annotated
 
 import torch
 
+from pinowave.configs import FINITE, NON_NEGATIVE, POSITIVE
 from pinowave.sensors.buoys import SensorInputError
 
 DEFAULT_ANTENNA_HEIGHT: float = 30.0
@@ -53,11 +55,11 @@ class RadarInstrument:
         noise_std: Standard deviation of additive Gaussian intensity noise (0: none).
     """
 
-    antenna_height: float = DEFAULT_ANTENNA_HEIGHT
-    c1: float = 1.0
-    c2: float = 0.0
-    interval: float = DEFAULT_INTERVAL
-    noise_std: float = 0.0
+    antenna_height: Annotated[float, POSITIVE] = DEFAULT_ANTENNA_HEIGHT
+    c1: Annotated[float, FINITE] = 1.0
+    c2: Annotated[float, FINITE] = 0.0
+    interval: Annotated[float, POSITIVE] = DEFAULT_INTERVAL
+    noise_std: Annotated[float, NON_NEGATIVE] = 0.0
 
     def instrument(self) -> dict[str, float]:
         """The instrument's fields alone (a subclass's own fields left out), by name."""
