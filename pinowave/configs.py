@@ -25,11 +25,12 @@ This module imports nothing of pinowave but its error base, so every layer may u
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import json
 import math
 import os
 import typing
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -37,6 +38,8 @@ from typing import Any, Literal
 import yaml
 
 from pinowave.errors import PinowaveError
+
+T = typing.TypeVar("T")
 
 __all__ = [
     "BOOLEAN",
@@ -47,6 +50,7 @@ __all__ = [
     "ConfigNotFound",
     "Constraint",
     "at_least",
+    "build_section",
     "check_declared",
     "is_number",
     "one_of",
@@ -276,3 +280,82 @@ def check_declared(instance: Any, fail: Callable[[str, Any, str], typing.NoRetur
             for constraint in constraints:
                 if not constraint.holds(element):
                     fail(key, element, constraint.reason)
+
+
+def build_section(
+    cls: type[T],
+    data: Any,
+    source: str,
+    error: type[PinowaveError],
+    prefix: str = "",
+    parsers: Mapping[str, Callable[[Any, str], Any]] | None = None,
+) -> T:
+    """A config dataclass from a mapping as read from YAML, checked key by key.
+
+    Unknown keys are errors with a suggestion (a typo never falls back to a default), nested
+    dataclass fields recurse, scalars are checked against their annotation (int, float, bool,
+    str, optionally None), then the declared constraints apply (:func:`check_declared`).
+    Every problem is one line ``{source}: {key} = {value}: {reason}``.
+
+    Args:
+        cls: The dataclass; every field needs a default.
+        data: Its mapping (None: all defaults).
+        source: Where it came from, for the message (a file name).
+        error: The error class to raise.
+        prefix: Dotted path of this section (``"physics."``).
+        parsers: Field name -> ``parse(value, dotted_key)`` for fields that take more than a
+            scalar (ranges, lists); they raise ``error`` themselves.
+    """
+
+    def fail(key: str, value: Any, reason: str) -> typing.NoReturn:
+        raise error(f"{source}: {key} = {show_value(value)}: {reason}")
+
+    instance = _build_fields(cls, {} if data is None else data, source, error, prefix, parsers or {})
+    check_declared(instance, fail, prefix)
+    return instance
+
+
+def _build_fields(cls, data, source, error, prefix, parsers):
+    if not isinstance(data, Mapping):
+        raise error(f"{source}: {prefix.rstrip('.') or 'config'} must be a mapping, got {show_value(data)}")
+    hints = typing.get_type_hints(cls)
+    names = [item.name for item in dataclasses.fields(cls)]
+    values: dict[str, Any] = {}
+    for key, value in data.items():
+        if key not in names:
+            close = difflib.get_close_matches(str(key), names, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else f" (expected one of {', '.join(names)})"
+            raise error(f"{source}: unknown key {prefix + str(key)!r}{hint}")
+        full_key = prefix + key
+        if dataclasses.is_dataclass(hints[key]):
+            values[key] = _build_fields(
+                hints[key], {} if value is None else value, source, error, full_key + ".", parsers
+            )
+        elif key in parsers:
+            values[key] = parsers[key](value, full_key)
+        else:
+            values[key] = _scalar(value, hints[key], full_key, source, error)
+    return cls(**values)
+
+
+def _scalar(value: Any, hint: Any, key: str, source: str, error: type[PinowaveError]) -> Any:
+    optional = type(None) in typing.get_args(hint)
+    base = next((arg for arg in typing.get_args(hint) if arg is not type(None)), hint) if optional else hint
+    if value is None and optional:
+        return None
+    if base is float and isinstance(value, str):
+        # YAML 1.1 (PyYAML) reads 1e-4 without a dot as a string; accept what float() accepts
+        try:
+            value = float(value)
+        except ValueError:
+            pass
+    if base is float and is_number(value):
+        return float(value)
+    if base is int and isinstance(value, int) and not isinstance(value, bool):
+        return value
+    if base is int and isinstance(value, float) and value.is_integer():
+        return int(value)
+    if (base is bool and isinstance(value, bool)) or (base is str and isinstance(value, str)):
+        return value
+    expected = {float: "a number", int: "an integer", bool: "true or false", str: "a string"}.get(base, str(base))
+    raise error(f"{source}: {key} = {show_value(value)}: expected {expected}{' or null' if optional else ''}")

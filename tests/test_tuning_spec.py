@@ -129,8 +129,8 @@ def _with(**changes):
         ),
         (_with(overrides=["model.padding=4"]), "is not of the form '--key=value'"),
         (_with(budget={"n_trials": 40}), "budget.n_trials=40 exceeds the 36 grid points"),
-        (_with(budget={"n_trials": 0}), "budget.n_trials must be a positive integer"),
-        (_with(budget={"trials": 3}), "budget.trials is not a known setting"),
+        (_with(budget={"n_trials": 0}), "budget.n_trials = 0: must be an integer >= 1"),
+        (_with(budget={"trials": 3}), "unknown key 'budget.trials'"),
         (_with(sampler={"name": "tpe"}), "a tpe search needs budget.n_trials or budget.timeout"),
         (
             _with(sampler={"name": "tpe", "n_startup": 3}, budget={"n_trials": 3}),
@@ -139,7 +139,7 @@ def _with(**changes):
         (_with(pruning={"enabled": True, "pruner": "early"}), "pruning.pruner 'early' is unknown"),
         (
             _with(objective={"metric": "test_ssp"}),
-            "objective.metric must be one of val_loss, val_ssp",
+            "objective.metric = 'test_ssp': expected one of val_loss, val_ssp",
         ),
         (_with(enqueue=[{"model.layers": 2}]), "enqueue does not apply to a grid study"),
         (_with(base_config="missing.yaml"), "base_config 'missing.yaml' not found"),
@@ -210,3 +210,22 @@ def test_shipped_study_files_parse(name):
             "modes": (64, 128, 256),
             "width": (16, 32, 48, 64),
         }
+
+
+def test_the_command_line_budget_obeys_the_file_rules(tmp_path):
+    path = write_study(tmp_path, _with(budget={"n_trials": 4}))
+    assert load_study_spec(path, n_trials=2).n_trials == 2  # the command line wins over the file
+    with pytest.raises(StudyFileError, match=r"budget.n_trials = 0: must be an integer >= 1"):
+        load_study_spec(path, n_trials=0)
+    with pytest.raises(StudyFileError, match=r"budget.timeout = -5.0: must be a positive number"):
+        load_study_spec(path, timeout=-5.0)
+
+
+def test_section_values_are_typed_as_yaml_writes_them(tmp_path):
+    # PyYAML reads 1e2 (no dot) as a string; a float setting accepts it, an int one does not
+    spec = load_study_spec(write_study(tmp_path, _with(resilience={"heartbeat_interval": "1e1"})))
+    assert spec.resilience.heartbeat_interval == 10.0
+    with pytest.raises(StudyFileError, match=r"resilience.max_retries = -1: must be an integer >= 0"):
+        load_study_spec(write_study(tmp_path, _with(resilience={"max_retries": -1})))
+    with pytest.raises(StudyFileError, match=r"resilience.max_retries = 'two': expected an integer"):
+        load_study_spec(write_study(tmp_path, _with(resilience={"max_retries": "two"})))

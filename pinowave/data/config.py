@@ -12,7 +12,6 @@ Every problem raises :class:`ConfigError` with one line naming the file, the key
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import itertools
 import json
 import math
@@ -30,6 +29,7 @@ from pinowave.configs import (
     POSITIVE,
     Constraint,
     at_least,
+    build_section,
     check_declared,
     is_number,
     one_of,
@@ -349,7 +349,17 @@ class GenerationConfig:
         Raises:
             ConfigError: On an unknown key, a value of the wrong type, or a failed check.
         """
-        config = _build(cls, data or {}, source, prefix="")
+        config = build_section(
+            cls,
+            data,
+            source,
+            ConfigError,
+            parsers={
+                "peak_wavelengths": lambda value, key: _expand_values(value, key, source),
+                "steepnesses": lambda value, key: _expand_values(value, key, source),
+                "buoy_positions": lambda value, key: None if value is None else _expand_values(value, key, source),
+            },
+        )
         config.validate(source)
         return config
 
@@ -529,48 +539,3 @@ def _expand_values(value: Any, key: str, source: str) -> tuple[float, ...]:
     if not all(is_number(v) for v in values):
         fail("expected a number, a list of numbers or {start, stop, step}")
     return tuple(float(v) for v in values)
-
-
-def _build(cls: type, data: Mapping[str, Any], source: str, prefix: str) -> Any:
-    """Instantiate the dataclass ``cls`` from a mapping, recursing into nested sections."""
-    if not isinstance(data, Mapping):
-        raise ConfigError(f"{source}: {prefix.rstrip('.') or 'config'} must be a mapping, got {show_value(data)}")
-    hints = typing.get_type_hints(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
-    kwargs: dict[str, Any] = {}
-    for key, value in data.items():
-        if key not in names:
-            close = difflib.get_close_matches(str(key), names, n=1)
-            hint = f"; did you mean {close[0]!r}?" if close else f" (expected one of {', '.join(names)})"
-            raise ConfigError(f"{source}: unknown key {prefix + str(key)!r}{hint}")
-        hint = hints[key]
-        full_key = prefix + key
-        if dataclasses.is_dataclass(hint):
-            kwargs[key] = _build(hint, value if value is not None else {}, source, full_key + ".")
-        elif key in ("peak_wavelengths", "steepnesses"):
-            kwargs[key] = _expand_values(value, full_key, source)
-        elif key == "buoy_positions":
-            kwargs[key] = None if value is None else _expand_values(value, full_key, source)
-        else:
-            kwargs[key] = _convert_scalar(value, hint, full_key, source)
-    return cls(**kwargs)
-
-
-def _convert_scalar(value: Any, hint: Any, key: str, source: str) -> Any:
-    """Accept YAML scalars for int / float / str / bool / optional-float fields."""
-    optional = type(None) in typing.get_args(hint)
-    base = next((arg for arg in typing.get_args(hint) if arg is not type(None)), hint) if optional else hint
-    if value is None and optional:
-        return None
-    if base is float and is_number(value):
-        return float(value)
-    if base is int and isinstance(value, int) and not isinstance(value, bool):
-        return value
-    if base is int and isinstance(value, float) and value.is_integer():
-        return int(value)
-    if base is bool and isinstance(value, bool):
-        return value
-    if base is str and isinstance(value, str):
-        return value
-    expected = {float: "a number", int: "an integer", bool: "true or false", str: "a string"}.get(base, str(base))
-    raise ConfigError(f"{source}: {key} = {show_value(value)}: expected {expected}{' or null' if optional else ''}")

@@ -33,11 +33,11 @@ import math
 from collections.abc import Collection, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import optuna
 
-from pinowave.configs import read_yaml_file
+from pinowave.configs import POSITIVE, at_least, build_section, one_of, read_yaml_file
 from pinowave.tuning.errors import StudyFileError
 
 ParamValue = None | bool | int | float | str
@@ -148,8 +148,16 @@ class PruningSpec:
 class ObjectiveSpec:
     """What a trial returns to Optuna: ``val_loss`` (the paper's choice) or ``val_ssp``."""
 
-    metric: str = "val_loss"
-    direction: str = "minimize"
+    metric: Annotated[str, one_of(OBJECTIVE_METRICS)] = "val_loss"
+    direction: Annotated[str, one_of(DIRECTIONS)] = "minimize"
+
+
+@dataclass(frozen=True)
+class BudgetSpec:
+    """Trials over all workers, and seconds after which a ``pinowave sweep`` run starts no new trial."""
+
+    n_trials: Annotated[int | None, at_least(1)] = None
+    timeout: Annotated[float | None, POSITIVE] = None
 
 
 @dataclass(frozen=True)
@@ -162,9 +170,9 @@ class ResilienceSpec:
         max_retries: how many times a trial cut off by a dead worker is rerun.
     """
 
-    heartbeat_interval: float = 30.0
-    grace_period: float = 120.0
-    max_retries: int = 2
+    heartbeat_interval: Annotated[float, POSITIVE] = 30.0
+    grace_period: Annotated[float, POSITIVE] = 120.0
+    max_retries: Annotated[int, at_least(0)] = 2
 
 
 @dataclass(frozen=True)
@@ -273,9 +281,10 @@ def load_study_spec(
             f"(expected one of {', '.join(sorted(_TOP_LEVEL_KEYS))})"
         )
 
-    budget = _mapping(raw, "budget", where, allowed={"n_trials", "timeout"})
-    n_trials = budget.get("n_trials") if n_trials is None else n_trials
-    timeout = budget.get("timeout") if timeout is None else timeout
+    budget = build_section(BudgetSpec, raw.get("budget"), where, StudyFileError, "budget.")
+    given = {key: value for key, value in (("n_trials", n_trials), ("timeout", timeout)) if value is not None}
+    if given:
+        budget = build_section(BudgetSpec, {**dataclasses.asdict(budget), **given}, where, StudyFileError, "budget.")
     spec = StudySpec(
         path=path,
         study_name=_study_name(study_name or raw.get("study_name", path.stem), where),
@@ -283,10 +292,10 @@ def load_study_spec(
         overrides=_overrides(raw.get("overrides"), where),
         search_space=_search_space(raw.get("search_space"), where),
         sampler=_sampler(raw.get("sampler"), where),
-        objective=_objective(raw.get("objective"), where),
+        objective=build_section(ObjectiveSpec, raw.get("objective"), where, StudyFileError, "objective."),
         pruning=_pruning(raw.get("pruning"), where),
-        n_trials=_positive_int(n_trials, f"{where}: budget.n_trials"),
-        timeout=_positive_float(timeout, f"{where}: budget.timeout"),
+        n_trials=budget.n_trials,
+        timeout=budget.timeout,
         storage=_storage(storage or raw.get("storage"), where),
         paper_case=_paper_case(raw.get("paper_case"), where),
         resilience=_resilience(raw.get("resilience"), where),
@@ -509,62 +518,14 @@ def _pruning(value: Any, where: str) -> PruningSpec:
     return PruningSpec(enabled=enabled, pruner=name, options=options)
 
 
-def _objective(value: Any, where: str) -> ObjectiveSpec:
-    raw = _mapping({"objective": value}, "objective", where, allowed={"metric", "direction"})
-    metric = raw.get("metric", "val_loss")
-    if metric not in OBJECTIVE_METRICS:
-        raise StudyFileError(
-            f"{where}: objective.metric must be one of {', '.join(OBJECTIVE_METRICS)}, "
-            f"got {metric!r}"
-        )
-    direction = raw.get("direction", "minimize")
-    if direction not in DIRECTIONS:
-        raise StudyFileError(
-            f"{where}: objective.direction must be minimize or maximize, got {direction!r}"
-        )
-    return ObjectiveSpec(metric=metric, direction=direction)
-
-
 def _resilience(value: Any, where: str) -> ResilienceSpec:
-    fields = {f.name for f in dataclasses.fields(ResilienceSpec)}
-    raw = _mapping({"resilience": value}, "resilience", where, allowed=fields)
-    name = f"{where}: resilience"
-    spec = ResilienceSpec(
-        heartbeat_interval=_positive_float(
-            raw.get("heartbeat_interval", 30.0), f"{name}.heartbeat_interval"
-        ),
-        grace_period=_positive_float(raw.get("grace_period", 120.0), f"{name}.grace_period"),
-        max_retries=_non_negative_int(raw.get("max_retries", 2), f"{name}.max_retries"),
-    )
+    spec = build_section(ResilienceSpec, value, where, StudyFileError, "resilience.")
     if spec.grace_period <= spec.heartbeat_interval:
         raise StudyFileError(
             f"{where}: resilience.grace_period ({spec.grace_period}) must exceed "
             f"heartbeat_interval ({spec.heartbeat_interval})"
         )
     return spec
-
-
-def _positive_int(value: Any, name: str) -> int | None:
-    if value is None:
-        return None
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise StudyFileError(f"{name} must be a positive integer, got {value!r}")
-    return value
-
-
-def _non_negative_int(value: Any, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-        raise StudyFileError(f"{name} must be a non-negative integer, got {value!r}")
-    return value
-
-
-def _positive_float(value: Any, name: str) -> float | None:
-    if value is None:
-        return None
-    number = _float_field(value, name)
-    if number <= 0:
-        raise StudyFileError(f"{name} must be positive, got {value!r}")
-    return number
 
 
 def _storage(value: Any, where: str) -> str | None:
