@@ -21,6 +21,7 @@ import hashlib
 import json
 import os
 import random
+import shutil
 import signal
 import socket
 import subprocess
@@ -522,8 +523,16 @@ def test_fit_killed_at_a_random_point_resumes_to_the_uninterrupted_run(world, ru
     assert fit(whole_root).code == 0
     (whole,) = whole_root.glob("checkpoints/*/last.ckpt")
     delay = random.Random().uniform(0.0, 1.0)
+    for _ in range(4):
+        outcome = fit(split_root, kill={"when": f"{split_root}/checkpoints/*/last.ckpt", "after": delay})
+        if outcome.code != 0:
+            break
+        # a fast (or, while the uninterrupted run was slowed, a suddenly idle) machine ran the
+        # remaining epochs before the kill came: try again at a quarter of the delay
+        shutil.rmtree(split_root)
+        delay /= 4
     with fault_table.case(f"fit/kill -9 {delay:.2f} s after the first checkpoint, then resumed") as row:
-        row["outcome"] = outcome = fit(split_root, kill={"when": f"{split_root}/checkpoints/*/last.ckpt", "after": delay})
+        row["outcome"] = outcome
         (last,) = split_root.glob("checkpoints/*/last.ckpt")
         assert outcome.code == -signal.SIGKILL, f"the fit ended (exit {outcome.code}) before the kill at {delay:.2f} s"
         killed_at = len(_history(last)) // 2  # last.ckpt survives whole (written by rename)

@@ -51,22 +51,27 @@ def objective(trial, context):
     return TrialResult(value=attrs["loss_val"], attrs=attrs)
 
 
+def run_study_file(tmp_path, content, objective_function, train_config="model: {}\n", name="study.yaml"):
+    """Write ``content`` as the study file ``name`` (the study's name is its stem; the base
+    config ``train.yaml`` beside it) and run the study to the end in this process."""
+    (tmp_path / "train.yaml").write_text(train_config)
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump({"base_config": "train.yaml", **content}))
+    spec = load_study_spec(path)
+    storage = open_storage(str(tmp_path / "studies.log"))
+    study = open_study(spec, storage, on_create=lambda s: s.set_user_attr(PARENT_RUN_ATTR, None))
+    run_worker(study, storage, spec, objective_function)
+    return study
+
+
 @pytest.fixture
 def study(tmp_path):
-    (tmp_path / "train.yaml").write_text("model: {layers: 3}\n")
     content = {
-        "base_config": "train.yaml",
         "search_space": {"model.layers": [4, 3], "model.modes": [128], "model.width": [32, 64]},
         "sampler": {"name": "grid"},
         "paper_case": "A",
     }
-    path = tmp_path / "paper_like.yaml"
-    path.write_text(yaml.safe_dump(content))
-    spec = load_study_spec(path)
-    storage = open_storage(str(tmp_path / "studies.log"))
-    study = open_study(spec, storage, on_create=lambda s: s.set_user_attr(PARENT_RUN_ATTR, None))
-    run_worker(study, storage, spec, objective)
-    return study
+    return run_study_file(tmp_path, content, objective, train_config="model: {layers: 3}\n", name="paper_like.yaml")
 
 
 def test_rows_follow_the_grid_with_paper_numbers_beside(study):
@@ -163,15 +168,8 @@ def test_bad_paper_table(tmp_path):
 
 def run_small_study(tmp_path, sampler, objective_function, **extra):
     """A 2-trial study over model.layers [1, 2], run to the end with ``objective_function``."""
-    (tmp_path / "train.yaml").write_text("model: {}\n")
-    path = tmp_path / "small.yaml"
-    content = {"base_config": "train.yaml", "search_space": {"model.layers": [1, 2], "model.width": [4]}}
-    path.write_text(yaml.safe_dump({**content, "sampler": sampler, **extra}))
-    spec = load_study_spec(path)
-    storage = open_storage(str(tmp_path / "s.log"))
-    study = open_study(spec, storage, on_create=lambda s: s.set_user_attr(PARENT_RUN_ATTR, None))
-    run_worker(study, storage, spec, objective_function)
-    return study
+    content = {"search_space": {"model.layers": [1, 2], "model.width": [4]}, "sampler": sampler, **extra}
+    return run_study_file(tmp_path, content, objective_function)
 
 
 def test_markdown_without_paper_case(tmp_path):
