@@ -131,6 +131,15 @@ def tiny_config(data_path: Path, root: Path, *, case: str = "buoy", tracking_uri
     return config
 
 
+def merged(base: dict, changes: dict) -> dict:
+    """``base`` with ``changes`` merged in: mappings merged key by key, lists and scalars
+    replaced (as Docker Compose merges an override file); neither input is modified."""
+    out = dict(base)
+    for key, value in changes.items():
+        out[key] = merged(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
+    return out
+
+
 def write_config(path: Path, config: dict[str, Any]) -> Path:
     path.write_text(yaml.safe_dump(config, sort_keys=False))
     return path

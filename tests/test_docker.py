@@ -21,6 +21,7 @@ from urllib.parse import urlsplit
 
 import pytest
 import yaml
+from _training_fixtures import merged
 
 from pinowave.cli import SUBCOMMANDS
 from pinowave.cli import main as pinowave_main
@@ -45,7 +46,7 @@ def interpolate(value: str) -> str:
     """Compose variable interpolation with the defaults (``${VAR:-default}``, ``${VAR}``)."""
 
     def repl(match: re.Match) -> str:
-        name, default = match.group(1), match.group(3)
+        default = match.group(3)
         return default if default is not None else ""
 
     return re.sub(r"\$\{([A-Za-z_][A-Za-z0-9_]*)(:?-([^}]*))?\}", repl, value)
@@ -61,21 +62,10 @@ def resolve(obj):
     return obj
 
 
-def merge(base: dict, override: dict) -> dict:
-    """Compose's merge of an override file (mappings merged, lists and scalars replaced)."""
-    out = dict(base)
-    for key, value in override.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = merge(out[key], value)
-        else:
-            out[key] = value
-    return out
-
-
 def load_compose(*files: Path) -> dict:
     project: dict = {}
     for path in files:
-        project = merge(project, yaml.safe_load(path.read_text()))
+        project = merged(project, yaml.safe_load(path.read_text()))
     return resolve(project)
 
 

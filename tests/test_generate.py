@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from _training_fixtures import merged
 from test_store import assert_same_h5_content
 
 from pinowave.cli import main as cli_main
@@ -30,7 +31,6 @@ from pinowave.data.generate import (
 from pinowave.data.layout import StoreError
 from pinowave.data.reader import WaveStore
 from pinowave.metrics import ssp
-from pinowave.physics.hosm import SimulationDiverged
 from pinowave.sensors import buoy_indices, shadow_mask
 
 # A tiny but physical design: 640 m periodic domain of 64 points (dx = 10 m), 60 saved,
@@ -47,16 +47,6 @@ TINY = {
 def _write_yaml(path: Path, data: dict) -> Path:
     path.write_text(yaml.safe_dump(data))
     return path
-
-
-def _merge(base: dict, changes: dict) -> dict:
-    merged = json.loads(json.dumps(base))
-    for key, value in changes.items():
-        if isinstance(value, dict) and isinstance(merged.get(key), dict):
-            merged[key] = _merge(merged[key], value)
-        else:
-            merged[key] = value
-    return merged
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -183,7 +173,7 @@ def test_quickstart_config_fits_the_pino_padding():
     ],
 )
 def test_bad_config_is_refused_before_any_work(tmp_path, capsys, changes, message):
-    config_path = _write_yaml(tmp_path / "bad.yaml", _merge(TINY, changes))
+    config_path = _write_yaml(tmp_path / "bad.yaml", merged(TINY, changes))
     with pytest.raises(ConfigError, match=message):
         GenerationConfig.from_yaml(config_path)
     out = tmp_path / "out.h5"
@@ -278,7 +268,7 @@ def test_batches_share_a_peak_wavelength(tiny_config):
 
 def test_steep_seas_take_their_own_step_and_the_others_are_untouched(tiny_config, tiny_reference, tmp_path):
     # TINY's steps: the default 0.5 / 3 s for every sea; here eps >= 0.05 takes 0.125 s.
-    config = GenerationConfig.from_dict(_merge(TINY, {"physics": {"steep_dt": 0.125, "steep_from": 0.05}}), "steep")
+    config = GenerationConfig.from_dict(merged(TINY, {"physics": {"steep_dt": 0.125, "steep_from": 0.05}}), "steep")
     samples = plan_samples(config)
     batches = plan_batches(config, samples)
     assert sorted(s.index for batch in batches for s in batch) == list(range(len(samples)))
@@ -386,7 +376,7 @@ def test_partial_file_of_another_config_is_refused(tmp_path, monkeypatch, capsys
     monkeypatch.setattr(generate, "simulate", crash)
     first = _write_yaml(tmp_path / "a.yaml", TINY)
     assert generate.main(["--config", str(first), "--out", str(out), "--quiet", "--workers", "1"]) == 130
-    second = _write_yaml(tmp_path / "b.yaml", _merge(TINY, {"sea_states": {"base_seed": 7}}))
+    second = _write_yaml(tmp_path / "b.yaml", merged(TINY, {"sea_states": {"base_seed": 7}}))
     capsys.readouterr()
     assert generate.main(["--config", str(second), "--out", str(out), "--quiet", "--workers", "1"]) == 2
     err = capsys.readouterr().err
@@ -502,10 +492,10 @@ def test_generated_samples_conserve_energy_untouched(tiny_reference):
 
 
 def test_future_record_continues_the_record(tmp_path, tiny_config, tiny_reference):
-    future = _merge(TINY, {"grid": {"future_horizon": 5.0}})
+    future = merged(TINY, {"grid": {"future_horizon": 5.0}})
     out = tmp_path / "future.h5"
     generate_dataset(GenerationConfig.from_dict(future, "future"), out, progress=False)
-    longer = _merge(TINY, {"grid": {"n_steps_out": 50}})
+    longer = merged(TINY, {"grid": {"n_steps_out": 50}})
     longer_out = tmp_path / "longer.h5"
     generate_dataset(GenerationConfig.from_dict(longer, "longer"), longer_out, progress=False)
     store, reference, extended = WaveStore(out), WaveStore(tiny_reference), WaveStore(longer_out)
@@ -539,7 +529,7 @@ def test_cli_uses_every_available_core_by_default(tmp_path, monkeypatch, tiny_co
 def test_stabilisation_disabled_drops_at_once(tmp_path, monkeypatch, tiny_config):
     samples = plan_samples(tiny_config)
     _diverge_at_levels(monkeypatch, samples[5], levels={0})
-    off = _merge(TINY, {"physics": {"stabilization": {"enabled": False}}})
+    off = merged(TINY, {"physics": {"stabilization": {"enabled": False}}})
     report = generate_dataset(GenerationConfig.from_dict(off, "off"), tmp_path / "off.h5", progress=False)
     assert [s.index for s, _ in report.dropped] == [5]
     assert report.dropped[0][1] == "simulation diverged at t = 12.50 s of simulated time (relaxation included)"
@@ -599,7 +589,7 @@ def test_sigterm_stops_the_workers_keeps_the_partial_file_and_resumes_exactly(tm
     import sys
     import time
 
-    design = _merge(TINY, {"grid": {"n_steps_out": 80}})
+    design = merged(TINY, {"grid": {"n_steps_out": 80}})
     config_path = _write_yaml(tmp_path / "design.yaml", design)
     reference, out = tmp_path / "reference.h5", tmp_path / "out.h5"
     command = [sys.executable, "-m", "pinowave.cli", "generate", "--config", str(config_path), "--quiet", "--workers", "2"]

@@ -153,21 +153,21 @@ def test_known_failures_become_trial_failures(trial_context, monkeypatch, error,
     assert failure.value.kind == kind and failure.value.reason
 
 
-def test_missing_data_means_no_trial_can_run(trial_context, monkeypatch):
-    def no_data(*args, **kwargs):
-        raise StoreError("data/quickstart.h5: file not found")
+@pytest.mark.parametrize(
+    ("error", "raised", "message"),
+    [
+        # missing data: no trial can run, so the study stops
+        (StoreError("data/quickstart.h5: file not found"), StudyCannotRun, "file not found"),
+        # anything unknown is a bug: it keeps its type and traceback
+        (RuntimeError("index out of range"), RuntimeError, "index out of range"),
+    ],
+)
+def test_errors_that_are_no_trial_failure(trial_context, monkeypatch, error, raised, message):
+    def failing_fit(*args, **kwargs):
+        raise error
 
-    monkeypatch.setattr(runner, "fit_from_config", no_data)
-    with pytest.raises(StudyCannotRun, match="file not found"):
-        train_trial(*trial_context)
-
-
-def test_other_errors_are_not_hidden(trial_context, monkeypatch):
-    def buggy(*args, **kwargs):
-        raise RuntimeError("index out of range")
-
-    monkeypatch.setattr(runner, "fit_from_config", buggy)
-    with pytest.raises(RuntimeError, match="index out of range"):
+    monkeypatch.setattr(runner, "fit_from_config", failing_fit)
+    with pytest.raises(raised, match=message):
         train_trial(*trial_context)
 
 

@@ -268,21 +268,29 @@ def start_sweep_and_wait_for_first_epoch(stack, workspace, name: str, env: dict[
         raise
 
 
-def test_tracking_server_blip_is_retried(stack, workspace):
-    """The MLflow server restarts in the middle of a trial: the client's retries carry the run
-    over the gap, and the run ends with every epoch logged."""
-    env = environment(stack, MLFLOW_HTTP_REQUEST_MAX_RETRIES="6", MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR="2")
-    sweep, run_id = start_sweep_and_wait_for_first_epoch(stack, workspace, "blip", env)
+def finish_sweep_through(stack, sweep, restart_after: float | None) -> tuple[str, str]:
+    """Stop the MLflow server under a running sweep, restart it after ``restart_after``
+    seconds (None: only once the sweep has ended), and return the sweep's (stdout, stderr).
+    The server is up again afterwards whatever happens, for the tests that follow."""
     try:
         stack.mlflow.stop()
-        time.sleep(1.0)
-        stack.mlflow.start()
-        stdout, stderr = sweep.communicate(timeout=600)
+        if restart_after is not None:
+            time.sleep(restart_after)
+            stack.mlflow.start()
+        return sweep.communicate(timeout=600)
     finally:
         if sweep.poll() is None:
             sweep.kill()
             sweep.communicate()
         stack.mlflow.start()
+
+
+def test_tracking_server_blip_is_retried(stack, workspace):
+    """The MLflow server restarts in the middle of a trial: the client's retries carry the run
+    over the gap, and the run ends with every epoch logged."""
+    env = environment(stack, MLFLOW_HTTP_REQUEST_MAX_RETRIES="6", MLFLOW_HTTP_REQUEST_BACKOFF_FACTOR="2")
+    sweep, run_id = start_sweep_and_wait_for_first_epoch(stack, workspace, "blip", env)
+    stdout, stderr = finish_sweep_through(stack, sweep, restart_after=1.0)
     assert sweep.returncode == 0, stderr[-4000:]
     (trial,) = optuna.load_study(study_name="integration-blip", storage=stack.optuna_url).trials
     assert trial.state == optuna.trial.TrialState.COMPLETE, trial.user_attrs.get("failure_reason")
@@ -306,14 +314,7 @@ def test_tracking_server_outage_keeps_the_trial(stack, workspace):
     )
     client = MlflowClient(stack.tracking_uri)
     sweep, run_id = start_sweep_and_wait_for_first_epoch(stack, workspace, "outage", env)
-    try:
-        stack.mlflow.stop()
-        stdout, stderr = sweep.communicate(timeout=600)
-    finally:
-        if sweep.poll() is None:
-            sweep.kill()
-            sweep.communicate()
-        stack.mlflow.start()
+    stdout, stderr = finish_sweep_through(stack, sweep, restart_after=None)
 
     study = optuna.load_study(study_name="integration-outage", storage=stack.optuna_url)
     (trial,) = study.get_trials(deepcopy=False)
