@@ -79,3 +79,34 @@ def test_unreachable_and_unusable_storages_fail_with_one_line(tmp_path):
         message = str(error.value)
         assert expected in message and "\n" not in message, message
         assert "secret" not in message
+
+
+# ----------------------------------------------------------------------------- Optuna internals
+
+
+def test_the_private_trial_id_is_the_one_the_storage_knows(tmp_path):
+    from pinowave.tuning.optuna_internals import trial_id
+
+    storage = open_storage(str(tmp_path / "ids.log"))
+    study = optuna.create_study(study_name="ids", storage=storage)
+    for _ in range(3):  # numbers and ids differ once a second study shares the storage
+        optuna.create_study(study_name=f"other-{_}", storage=storage).ask()
+        trial = study.ask()
+        study_id = storage.get_study_id_from_name("ids")
+        public = storage.get_trial_id_from_study_id_trial_number(study_id, trial.number)
+        assert trial_id(trial) == public
+        assert trial_id(storage.get_trial(public)) == public  # a FrozenTrial too
+
+
+def test_distribution_contains_follows_range_step_and_choices():
+    from optuna.distributions import CategoricalDistribution, FloatDistribution, IntDistribution
+
+    from pinowave.tuning.optuna_internals import distribution_contains
+
+    width = IntDistribution(16, 64, step=16)
+    assert distribution_contains(width, 32) and not distribution_contains(width, 40)
+    assert not distribution_contains(width, 80)
+    rate = FloatDistribution(1e-4, 1e-2, log=True)
+    assert distribution_contains(rate, 1e-3) and not distribution_contains(rate, 0.1)
+    layers = CategoricalDistribution([2, 3, "deep"])
+    assert distribution_contains(layers, "deep") and not distribution_contains(layers, 4)

@@ -33,6 +33,7 @@ from optuna.exceptions import UpdateFinishedTrialError
 from optuna.trial import FrozenTrial, TrialState
 
 from pinowave.tracking.studies import FAILURE_KIND_ATTR, FAILURE_REASON_ATTR
+from pinowave.tuning.optuna_internals import trial_id
 from pinowave.tuning.spec import ResilienceSpec
 
 WORKER_ATTR = "worker"  # user attr: the WorkerIdentity of the process running the trial
@@ -212,9 +213,9 @@ def fail_and_requeue(
     try:
         # The attrs must land while the trial is still RUNNING (finished trials are read-only);
         # the state change below decides which worker re-queues.
-        storage.set_trial_user_attr(trial._trial_id, FAILURE_KIND_ATTR, "interrupted")
-        storage.set_trial_user_attr(trial._trial_id, FAILURE_REASON_ATTR, reason)
-        storage.set_trial_state_values(trial._trial_id, TrialState.FAIL)
+        storage.set_trial_user_attr(trial_id(trial), FAILURE_KIND_ATTR, "interrupted")
+        storage.set_trial_user_attr(trial_id(trial), FAILURE_REASON_ATTR, reason)
+        storage.set_trial_state_values(trial_id(trial), TrialState.FAIL)
     except UpdateFinishedTrialError:
         return False
     history = [*trial.user_attrs.get(RETRY_HISTORY_ATTR, []), trial.number]

@@ -39,6 +39,7 @@ import optuna
 
 from pinowave.configs import POSITIVE, at_least, build_section, one_of, read_yaml_file
 from pinowave.tuning.errors import StudyFileError
+from pinowave.tuning.optuna_internals import distribution_contains
 
 ParamValue = None | bool | int | float | str
 
@@ -566,19 +567,12 @@ def _enqueue(value: Any, spec: StudySpec, where: str) -> tuple[dict[str, ParamVa
             )
         for key, item in point.items():
             distribution = spec.parameter(key).distribution()
-            if not _contains(distribution, item):
+            if not distribution_contains(distribution, item):
                 raise StudyFileError(
                     f"{where}: enqueue[{index}].{key}={item!r} lies outside its search space"
                 )
         points.append(dict(point))
     return tuple(points)
-
-
-def _contains(distribution: optuna.distributions.BaseDistribution, value: Any) -> bool:
-    try:
-        return distribution._contains(distribution.to_internal_repr(value))
-    except (ValueError, TypeError):
-        return False
 
 
 def _check_consistency(spec: StudySpec, where: str) -> None:

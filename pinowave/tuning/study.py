@@ -32,6 +32,7 @@ from optuna.trial import FrozenTrial, TrialState
 
 from pinowave.tuning.errors import StorageError, StudyFileError
 from pinowave.tuning.liveness import FAILURE_KIND_ATTR, RETRY_HISTORY_ATTR, RETRY_OF_ATTR
+from pinowave.tuning.optuna_internals import trial_id
 from pinowave.tuning.spec import PRUNERS, SAMPLERS, StudySpec
 
 SPEC_ATTR = "pinowave_spec"  # study user attr: StudySpec.to_dict() of the creating study file
@@ -193,8 +194,8 @@ def claim_next_trial(
         for waiting in (t for t in trials if t.state == TrialState.WAITING):
             try:
                 # The storage lets exactly one caller move a WAITING trial to RUNNING.
-                if storage.set_trial_state_values(waiting._trial_id, TrialState.RUNNING):
-                    return optuna.Trial(study, waiting._trial_id)
+                if storage.set_trial_state_values(trial_id(waiting), TrialState.RUNNING):
+                    return optuna.Trial(study, trial_id(waiting))
             except UpdateFinishedTrialError:
                 continue
         if spec.sampler.is_grid:

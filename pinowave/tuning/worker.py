@@ -47,6 +47,7 @@ from pinowave.tuning.objective import (
     TrialFailure,
     TrialResult,
 )
+from pinowave.tuning.optuna_internals import trial_id
 from pinowave.tuning.spec import StudySpec
 from pinowave.tuning.study import claim_next_trial, study_progress
 
@@ -135,7 +136,7 @@ def run_trial(
     after_trial: TrialHook | None = None,
 ) -> TrialState:
     """Run one claimed trial and record its outcome; returns the state it was told."""
-    claim(storage, trial._trial_id, identity)
+    claim(storage, trial_id(trial), identity)
     params = spec.suggest(trial)
     log.info(
         "trial %d: %s", trial.number, " ".join(spec.trial_overrides(params)[len(spec.overrides) :])
@@ -145,7 +146,7 @@ def run_trial(
     unexpected: str | None = None
     handlers = _current_handlers()
     try:
-        with Heartbeat(storage, trial._trial_id, spec.resilience.heartbeat_interval):
+        with Heartbeat(storage, trial_id(trial), spec.resilience.heartbeat_interval):
             result = objective(trial, context)
     except optuna.TrialPruned as pruned:
         state = _tell(study, trial, TrialState.PRUNED, attrs={"pruned": str(pruned)})
@@ -158,7 +159,7 @@ def run_trial(
         log.warning("trial %d failed (%s): %s", trial.number, failure.kind, failure.reason)
         state = _tell(study, trial, TrialState.FAIL, attrs=attrs)
     except StudyCannotRun as error:
-        fail_and_requeue(study, storage, storage.get_trial(trial._trial_id), str(error), None)
+        fail_and_requeue(study, storage, storage.get_trial(trial_id(trial)), str(error), None)
         raise
     except (KeyboardInterrupt, SystemExit):
         # Lightning turns Ctrl-C during fit into SystemExit(1) (and leaves SIGINT ignored);
@@ -166,7 +167,7 @@ def run_trial(
         # again, with a second Ctrl-C or SIGTERM unable to cut that short, then stop.
         with _signals_ignored(handlers):
             fail_and_requeue(
-                study, storage, storage.get_trial(trial._trial_id), "stopped by the user", None
+                study, storage, storage.get_trial(trial_id(trial)), "stopped by the user", None
             )
         raise KeyboardInterrupt from None
     except Exception as error:  # noqa: BLE001 - recorded, then re-raised below
@@ -180,7 +181,7 @@ def run_trial(
             study, trial, TrialState.COMPLETE, attrs=dict(result.attrs), value=result.value
         )
     if after_trial is not None:
-        after_trial(study, storage.get_trial(trial._trial_id), result)
+        after_trial(study, storage.get_trial(trial_id(trial)), result)
     if unexpected is not None:
         raise UnexpectedTrialError(f"trial {trial.number} failed: {unexpected}")
     return state
