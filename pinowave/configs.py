@@ -47,6 +47,7 @@ __all__ = [
     "FINITE",
     "NON_NEGATIVE",
     "POSITIVE",
+    "WATER_DEPTH",
     "ConfigNotFound",
     "Constraint",
     "at_least",
@@ -54,6 +55,7 @@ __all__ = [
     "check_declared",
     "is_number",
     "one_of",
+    "require",
     "show_value",
     "within",
     "packaged_configs",
@@ -221,6 +223,10 @@ POSITIVE = Constraint(lambda value: _finite(value) and value > 0, "must be a pos
 NON_NEGATIVE = Constraint(lambda value: _finite(value) and value >= 0, "must be a non-negative number")
 FINITE = Constraint(_finite, "must be a finite number")
 BOOLEAN = Constraint(lambda value: isinstance(value, bool), "expected true or false")
+WATER_DEPTH = Constraint(
+    lambda value: is_number(value) and value > 0,  # NaN fails, inf passes
+    "must be a positive number of metres (.inf in YAML, math.inf in Python, for deep water)",
+)
 
 
 def at_least(minimum: int) -> Constraint:
@@ -253,6 +259,16 @@ def one_of(choices: typing.Iterable[str]) -> Constraint:
     """One of the given strings."""
     options = tuple(choices)
     return Constraint(lambda value: value in options, f"expected one of {', '.join(options)}")
+
+
+def require(value: Any, constraint: Constraint, name: str, error: type[PinowaveError], where: str = "") -> None:
+    """Raise ``error("{where}: {name} = {value}: {reason}")`` unless ``value`` meets ``constraint``.
+
+    For arguments of a class or function that Python code (not only a config file) may call
+    with anything; ``where`` names it (``"PINOLoss"``).
+    """
+    if not constraint.holds(value):
+        raise error(f"{where + ': ' if where else ''}{name} = {show_value(value)}: {constraint.reason}")
 
 
 def check_declared(instance: Any, fail: Callable[[str, Any, str], typing.NoReturn], prefix: str = "") -> None:

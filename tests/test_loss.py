@@ -264,12 +264,12 @@ def test_zero_calibration_series_and_bad_settings_are_rejected():
             torch.ones(1, 16, 10), torch.ones(1, 1, 10, dtype=torch.float64), [8]
         )
     with pytest.raises(
-        LossInputError, match="regularization_weight must be a non-negative float"
+        LossInputError, match="regularization_weight = -0.25: must be a non-negative number"
     ):
         PINOLoss(DX, DT, DEPTH, regularization_weight=-0.25)
-    with pytest.raises(LossInputError, match="dt must be a positive float"):
+    with pytest.raises(LossInputError, match="dt = 0.0: must be a positive number"):
         PINOLoss(DX, 0.0, DEPTH)
-    with pytest.raises(LossInputError, match="window_alpha must be in"):
+    with pytest.raises(LossInputError, match=r"window_alpha = 1.5: must lie in \[0, 1\]"):
         PINOLoss(DX, DT, DEPTH, window_alpha=1.5)
 
 
@@ -277,7 +277,7 @@ def test_potential_window_alpha_defaults_to_the_paper_taper_and_is_validated():
     loss = PINOLoss(dx=4.0, dt=0.2, depth=500.0, window_alpha=0.1)
     assert loss.potential_window_alpha == 0.1
     assert PINOLoss(dx=4.0, dt=0.2, depth=500.0, potential_window_alpha=0.5).potential_window_alpha == 0.5
-    with pytest.raises(LossInputError, match=r"potential_window_alpha must be in \[0, 1\], got 1.5"):
+    with pytest.raises(LossInputError, match=r"potential_window_alpha = 1.5: must lie in \[0, 1\]"):
         PINOLoss(dx=4.0, dt=0.2, depth=500.0, potential_window_alpha=1.5)
 
 
@@ -294,3 +294,11 @@ def test_the_potential_taper_changes_only_the_potential_and_the_terms_built_on_i
     expected = linear_potential(eta, dx=4.0, depth=500.0, window_alpha=0.5)
     torch.testing.assert_close(tapered[1]["phis"], expected)
     assert not torch.allclose(paper[1]["phis"], tapered[1]["phis"])
+
+
+def test_deep_water_is_a_depth_and_nan_is_not():
+    assert PINOLoss(DX, DT, float("inf")).depth == float("inf")
+    with pytest.raises(LossInputError, match=r"PINOLoss: depth = nan: must be a positive number of metres"):
+        PINOLoss(DX, DT, float("nan"))
+    with pytest.raises(LossInputError, match=r"PINOLoss: order = True: must be an integer >= 1"):
+        PINOLoss(DX, DT, DEPTH, order=True)

@@ -27,6 +27,7 @@ from pinowave.configs import (
     BOOLEAN,
     NON_NEGATIVE,
     POSITIVE,
+    WATER_DEPTH,
     Constraint,
     at_least,
     build_section,
@@ -298,7 +299,7 @@ class GenerationConfig:
     """
 
     grid: GridConfig = field(default_factory=GridConfig)
-    depth: float = 500.0
+    depth: Annotated[float, WATER_DEPTH] = 500.0
     spectrum: SpectrumConfig = field(default_factory=SpectrumConfig)
     sea_states: SeaStatesConfig = field(default_factory=SeaStatesConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
@@ -402,8 +403,6 @@ class GenerationConfig:
                 grid.future_horizon,
                 f"cannot be saved: not a multiple of the output step grid.dt_out = {grid.dt_out:g} s",
             )
-        if not is_number(self.depth) or math.isnan(self.depth) or self.depth <= 0:
-            fail("depth", self.depth, "must be a positive number of metres (.inf for deep water)")
 
         states = self.sea_states
         for key, values in (

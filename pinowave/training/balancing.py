@@ -19,6 +19,7 @@ from collections.abc import Mapping, Sequence
 import torch
 from torch import Tensor, nn
 
+from pinowave.configs import POSITIVE, at_least, require, within
 from pinowave.errors import PinowaveError
 
 __all__ = ["BALANCING_SCHEMES", "BalancingError", "ReLoBraLo", "check_balancing"]
@@ -44,12 +45,9 @@ def check_balancing(scheme: object, *, alpha: object, lookback: object, temperat
     if scheme not in BALANCING_SCHEMES:
         raise BalancingError(f"loss_balancing must be one of {BALANCING_SCHEMES}, got {scheme!r}")
     for key, value in (("balancing_alpha", alpha), ("balancing_lookback", lookback)):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 1:
-            raise BalancingError(f"{key} must be a number in [0, 1], got {value!r}")
-    if isinstance(temperature, bool) or not isinstance(temperature, (int, float)) or not 0 < temperature < float("inf"):
-        raise BalancingError(f"balancing_temperature must be a positive finite number, got {temperature!r}")
-    if isinstance(warmup, bool) or not isinstance(warmup, int) or warmup < 0:
-        raise BalancingError(f"balancing_warmup must be an int >= 0, got {warmup!r}")
+        require(value, within(0.0, 1.0), key, BalancingError)
+    require(temperature, POSITIVE, "balancing_temperature", BalancingError)
+    require(warmup, at_least(0), "balancing_warmup", BalancingError)
 
 
 class ReLoBraLo(nn.Module):

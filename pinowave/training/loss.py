@@ -19,6 +19,7 @@ from collections.abc import Sequence
 import torch
 from torch import Tensor, nn
 
+from pinowave.configs import NON_NEGATIVE, POSITIVE, WATER_DEPTH, at_least, require, within
 from pinowave.errors import PinowaveError
 from pinowave.physics.constants import GRAVITY
 from pinowave.physics.regions import central_slices
@@ -114,22 +115,14 @@ class PINOLoss(nn.Module):
         g: float = GRAVITY,
     ) -> None:
         super().__init__()
-        for name, value in (("dx", dx), ("dt", dt), ("depth", depth), ("g", g)):
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, (int, float))
-                or not value > 0
-            ):
-                raise LossInputError(
-                    f"PINOLoss: {name} must be a positive float, got {value!r}"
-                )
-        if isinstance(order, bool) or not isinstance(order, int) or order < 1:
-            raise LossInputError(f"PINOLoss: order must be an int >= 1, got {order!r}")
+        for name, value in (("dx", dx), ("dt", dt), ("g", g)):
+            require(value, POSITIVE, name, LossInputError, "PINOLoss")
+        require(depth, WATER_DEPTH, "depth", LossInputError, "PINOLoss")
+        require(order, at_least(1), "order", LossInputError, "PINOLoss")
         if potential_window_alpha is None:
             potential_window_alpha = window_alpha
         for name, value in (("window_alpha", window_alpha), ("potential_window_alpha", potential_window_alpha)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0 <= value <= 1:
-                raise LossInputError(f"PINOLoss: {name} must be in [0, 1], got {value!r}")
+            require(value, within(0.0, 1.0), name, LossInputError, "PINOLoss")
         weights = {
             "sensor_weight": sensor_weight,
             "kinematic_weight": kinematic_weight,
@@ -137,14 +130,7 @@ class PINOLoss(nn.Module):
             "regularization_weight": regularization_weight,
         }
         for name, value in weights.items():
-            if (
-                isinstance(value, bool)
-                or not isinstance(value, (int, float))
-                or not value >= 0
-            ):
-                raise LossInputError(
-                    f"PINOLoss: {name} must be a non-negative float, got {value!r}"
-                )
+            require(value, NON_NEGATIVE, name, LossInputError, "PINOLoss")
         self.dx, self.dt, self.depth = dx, dt, depth
         self.order, self.window_alpha, self.g = order, window_alpha, g
         self.potential_window_alpha = float(potential_window_alpha)
