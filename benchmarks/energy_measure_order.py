@@ -6,7 +6,7 @@ The generator flags a slow blow-up by the drift of the wave energy over the save
 drift it reports is the truncation of the measure, not a change of the run's energy. This
 script takes the untouched (level-0) samples of a generated file whose drift exceeds a
 threshold, plus a few below it as controls, reruns each exactly as the generator did
-(``simulate_periodic``: same seeds, batches of one Lp and one HOSM step, the config's
+(``simulate_periodic``: same seeds, batches of one Lp, HOSM step and order, the config's
 dtype), and measures the drift again with series of several orders. A drift that keeps
 falling with the order is the measure's; one that settles is the run's.
 
@@ -88,16 +88,16 @@ def main() -> None:
         + (f"; rerun with {' '.join(args.set)}" if args.set else ""),
         flush=True,
     )
-    # batches as the generator forms them: one Lp and one HOSM step (physics.steep_dt) each
-    by_batch_key: dict[tuple[float, float | None], list[int]] = collections.defaultdict(list)
+    # batches as the generator forms them: one Lp, HOSM step and order each (physics.batch_key)
+    by_batch_key: dict[tuple, list[int]] = collections.defaultdict(list)
     for index in chosen:
-        step = config.physics.time_step(float(meta.steepness[index]))
-        by_batch_key[(float(meta.peak_wavelength[index]), step)].append(index)
+        step, order = config.physics.batch_key(float(meta.steepness[index]))
+        by_batch_key[(float(meta.peak_wavelength[index]), step or 0.0, order)].append(index)
     grid = config.grid
     stride = max(1, round(ENERGY_CHECK_INTERVAL / grid.dt_out))
     rows = []
     started = time.perf_counter()
-    for (wavelength, _), indices in sorted(by_batch_key.items(), key=lambda item: (item[0][0], item[0][1] or 0.0)):
+    for (wavelength, _, _), indices in sorted(by_batch_key.items()):
         samples = [
             planned[(float(meta.peak_wavelength[i]), float(meta.steepness[i]), int(meta.seed[i]))] for i in indices
         ]

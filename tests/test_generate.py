@@ -121,6 +121,8 @@ def test_quickstart_config_fits_the_pino_padding():
         ({"physics": {"dt": 0.3}}, "grid.dt_out = 0.5: not a multiple of the HOSM step physics.dt = 0.3 s"),
         ({"physics": {"steep_dt": 0.25}}, "physics.steep_from = None: must be set together with physics.steep_dt"),
         ({"physics": {"steep_from": 0.1}}, "physics.steep_dt = None: must be set together with physics.steep_from"),
+        ({"physics": {"steep_order": 6}}, "physics.steep_from = None: must be set together with physics.steep_order"),
+        ({"physics": {"steep_order": 0, "steep_from": 0.1}}, "physics.steep_order = 0: must be an integer >= 1"),
         (
             {"physics": {"steep_dt": 0.3, "steep_from": 0.05}},
             "physics.steep_dt = 0.3: does not divide grid.dt_out = 0.5 s",
@@ -288,6 +290,28 @@ def test_steep_seas_take_their_own_step_and_the_others_are_untouched(tiny_config
             # another step, the same sea: they differ by the time-stepping error only
             difference = float(ssp(torch.from_numpy(eta).double(), torch.from_numpy(eta_reference).double()))
             assert 0 < difference < 1e-4
+
+
+def test_steep_seas_take_their_own_order_as_a_run_of_that_order_would(tiny_reference, tmp_path):
+    # eps >= 0.05 at HOSM order 6, the others at the default 4
+    config = GenerationConfig.from_dict(merged(TINY, {"physics": {"steep_order": 6, "steep_from": 0.05}}), "order")
+    assert config.physics.hosm_order(0.08) == 6 and config.physics.hosm_order(0.03) == 4
+    assert config.physics.time_step(0.08) is None  # the step stays the default
+    samples = plan_samples(config)
+    for batch in plan_batches(config, samples):
+        assert len({config.physics.hosm_order(s.steepness) for s in batch}) == 1
+    with pytest.raises(ValueError, match="one HOSM step and one order"):
+        generate.simulate_periodic(config, [s for s in samples if s.peak_wavelength == 100.0])
+
+    mixed = WaveStore(generate_dataset(config, tmp_path / "mixed.h5", progress=False).path)
+    all_six = GenerationConfig.from_dict(merged(TINY, {"physics": {"order": 6}}), "six")
+    sixth, fourth = WaveStore(generate_dataset(all_six, tmp_path / "six.h5", progress=False).path), WaveStore(tiny_reference)
+    for sample in samples:
+        eta = mixed.read(sample.index, "eta")["eta"]
+        same_order = sixth if sample.steepness >= 0.05 else fourth
+        np.testing.assert_array_equal(eta, same_order.read(sample.index, "eta")["eta"])
+        if sample.steepness >= 0.05:  # and the order changed the steep sea
+            assert not np.array_equal(eta, fourth.read(sample.index, "eta")["eta"])
 
 
 # ---------------------------------------------------------------- end to end

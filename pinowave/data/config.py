@@ -191,8 +191,14 @@ class PhysicsConfig:
             the fourth-order time stepping grows with the steepness (about as eps^3.5 dt^4,
             docs/physics.md), so the gentle seas may take a longer step than the steep ones
             at the same fidelity. Samples of different steps never share a batch.
-        steep_from: Steepness eps = k_p Hs / 2 from which a sea takes ``steep_dt``, in
-            (0, 1); set together with ``steep_dt``.
+        steep_from: Steepness eps = k_p Hs / 2 from which a sea takes ``steep_dt`` and
+            ``steep_order``, in (0, 1); set together with at least one of them.
+        steep_order: The HOSM order M of the seas at least ``steep_from`` steep (None: every
+            sea takes ``order``). The truncated series of order M conserves the energy only
+            to an error that grows with the steepness: at M = 4 the untouched seas of
+            eps >= 0.10 drift by up to 1e-2 over the run, at M = 6 ten times less (the time
+            step and float64 change nothing; docs/physics.md, "Where the drift comes from").
+            Samples of different steps or orders never share a batch.
         max_wavenumber_factor: Optional low-pass of every simulation, k <= factor * k_p
             (None, the default: every mode of the grid). It changes how the energetic waves
             evolve (at 8 k_p, SSP 4e-2 below 5 k_p against the all-mode run after 100 s at
@@ -208,14 +214,24 @@ class PhysicsConfig:
     dt: Annotated[float | None, POSITIVE] = None
     steep_dt: Annotated[float | None, POSITIVE] = None
     steep_from: Annotated[float | None, within(0.0, 1.0, low_open=True, high_open=True)] = None
+    steep_order: Annotated[int | None, at_least(1)] = None
     max_wavenumber_factor: Annotated[float | None, KEEPS_THE_PEAK] = None
     stabilization: StabilizationConfig = field(default_factory=StabilizationConfig)
 
+    def _is_steep(self, steepness: float) -> bool:
+        return self.steep_from is not None and steepness >= self.steep_from - 1e-9
+
     def time_step(self, steepness: float) -> float | None:
         """The HOSM step [s] of a sea of steepness eps (None: the solver's default)."""
-        if self.steep_dt is not None and steepness >= self.steep_from - 1e-9:
-            return self.steep_dt
-        return self.dt
+        return self.steep_dt if self.steep_dt is not None and self._is_steep(steepness) else self.dt
+
+    def hosm_order(self, steepness: float) -> int:
+        """The HOSM order M of a sea of steepness eps."""
+        return self.steep_order if self.steep_order is not None and self._is_steep(steepness) else self.order
+
+    def batch_key(self, steepness: float) -> tuple[float | None, int]:
+        """What the samples of one batch share besides their Lp: (HOSM step, HOSM order)."""
+        return self.time_step(steepness), self.hosm_order(steepness)
 
     def simulated_wavenumber(self, grid: GridConfig, peak_wavelength: float) -> float:
         """Largest wavenumber the simulation keeps [rad/m]: the grid's last mode below
@@ -432,9 +448,11 @@ class GenerationConfig:
         physics = self.physics
         if physics.dt is not None and not _is_multiple(grid.dt_out, physics.dt):
             fail("grid.dt_out", grid.dt_out, f"not a multiple of the HOSM step physics.dt = {physics.dt:g} s")
-        if (physics.steep_dt is None) != (physics.steep_from is None):
-            given, missing = ("steep_dt", "steep_from") if physics.steep_from is None else ("steep_from", "steep_dt")
-            fail(f"physics.{missing}", None, f"must be set together with physics.{given}")
+        steep_settings = [name for name in ("steep_dt", "steep_order") if getattr(physics, name) is not None]
+        if physics.steep_from is None and steep_settings:
+            fail("physics.steep_from", None, f"must be set together with physics.{steep_settings[0]}")
+        if physics.steep_from is not None and not steep_settings:
+            fail("physics.steep_dt", None, "must be set together with physics.steep_from (or physics.steep_order)")
         if physics.steep_dt is not None:
             if not _is_multiple(grid.dt_out, physics.steep_dt):
                 fail("physics.steep_dt", physics.steep_dt, f"does not divide grid.dt_out = {grid.dt_out:g} s")

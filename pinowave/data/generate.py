@@ -16,8 +16,8 @@ Per sample (paper Sec. II.C.1, FACTS.md):
 4. everything goes into the HDF5 store through the resumable ``WaveStoreWriter``.
 
 Samples sharing a peak wavelength share the relaxation time, so they are integrated together
-in batches of ``batch_size`` (split further where ``physics.steep_dt`` gives the steep seas
-a finer HOSM step). Every sample's phase seed (and noise seed) derives from the base
+in batches of ``batch_size`` (split further where ``physics.steep_dt`` and
+``physics.steep_order`` give the steep seas a finer HOSM step or a higher order). Every sample's phase seed (and noise seed) derives from the base
 seed and (Lp, epsilon, replicate) alone, so a sample is the same whatever else the design
 holds. The split is assigned over the planned design before any simulation (stratified by
 (Lp, epsilon), :func:`stratified_split`); a sample that fails at every stabilisation level
@@ -201,14 +201,15 @@ def plan_samples(config: GenerationConfig) -> list[PlannedSample]:
 
 
 def plan_batches(config: GenerationConfig, samples: Sequence[PlannedSample]) -> list[list[PlannedSample]]:
-    """Groups of at most ``batch_size`` samples sharing one Lp (one relaxation time) and one
-    HOSM step (``physics.time_step`` of their steepness), in file order within each group."""
+    """Groups of at most ``batch_size`` samples sharing one Lp (one relaxation time), one
+    HOSM step and one HOSM order (``physics.batch_key`` of their steepness), in file order
+    within each group."""
     batches: list[list[PlannedSample]] = []
     for lp in config.sea_states.peak_wavelengths:
-        groups: dict[float | None, list[PlannedSample]] = {}
+        groups: dict[tuple[float | None, int], list[PlannedSample]] = {}
         for sample in samples:
             if sample.peak_wavelength == lp:
-                groups.setdefault(config.physics.time_step(sample.steepness), []).append(sample)
+                groups.setdefault(config.physics.batch_key(sample.steepness), []).append(sample)
         for same_step in groups.values():
             batches.extend(same_step[i : i + config.batch_size] for i in range(0, len(same_step), config.batch_size))
     return batches
@@ -343,7 +344,7 @@ def simulate_periodic(
 
     Args:
         config: A validated config.
-        samples: Samples sharing ``peak_wavelength`` and ``physics.time_step`` (``plan_batches``).
+        samples: Samples sharing ``peak_wavelength`` and ``physics.batch_key`` (``plan_batches``).
         on_progress: Called with the fraction of the simulated time done, after each step.
         level: Stabilisation level (0: all modes, no filter).
 
@@ -353,9 +354,13 @@ def simulate_periodic(
     """
     grid = config.grid
     lp = samples[0].peak_wavelength
-    steps = {config.physics.time_step(s.steepness) for s in samples}
-    if len(steps) > 1 or any(s.peak_wavelength != lp for s in samples):
-        raise ValueError(f"simulate_periodic: a batch needs one Lp and one HOSM step, got steps {sorted(map(str, steps))}")
+    keys = {config.physics.batch_key(s.steepness) for s in samples}
+    if len(keys) > 1 or any(s.peak_wavelength != lp for s in samples):
+        raise ValueError(
+            f"simulate_periodic: a batch needs one Lp, one HOSM step and one order, got (step, order) "
+            f"{sorted(map(str, keys))}"
+        )
+    (step, order), = keys
     eta0, phis0 = linear_sea_state(
         [s.peak_wavelength for s in samples],
         [s.steepness for s in samples],
@@ -379,11 +384,11 @@ def simulate_periodic(
         phis0,
         dx=grid.dx,
         depth=config.depth,
-        order=config.physics.order,
+        order=order,
         t_out=t_out,
         ramp_time=config.physics.ramp_periods * tp,
         truncation=config.physics.truncation,
-        dt=steps.pop(),
+        dt=step,
         on_step=None if on_progress is None else lambda t: on_progress(t / end_time),
         max_wavenumber=None if cutoff is None else cutoff * 2 * math.pi / lp,
         spectral_filter=stabilization_filter(config, lp, level),
