@@ -1,4 +1,4 @@
-"""How the HOSM time step changes the generator's synthetic truth, and what it costs.
+"""How the HOSM time step (or order) changes the generator's synthetic truth, and what it costs.
 
 For chosen seas of a generation config (default: the paper's), runs the generator's own
 simulation (``pinowave.data.generate.simulate_periodic``: initial sea, relaxation with the
@@ -11,6 +11,10 @@ over the future separately; and each run's wall time, side by side in this proce
     python benchmarks/hosm_step_fidelity.py --steps 0.1 0.2 \\
         --seas 100:0.05 100:0.10 100:0.13 150:0.05 150:0.10 150:0.11 200:0.05 200:0.10 200:0.12 \\
         --untouched-in data/paper.h5 --replicates 2
+
+With ``--orders 4 6 8`` the runs differ in the HOSM order M instead, each at the step the
+config gives the sea, against the highest order in ``--reference-dtype``: whether the
+truncated series has converged, which no time step can tell.
 
 ``--untouched-in FILE`` keeps only samples that ``FILE`` (generated from the same config)
 records at stabilisation level 0: the seas the all-mode run survives, where issue 9's
@@ -61,6 +65,18 @@ def untouched_indices(path: str) -> set[int]:
     return {int(index) for index in np.flatnonzero(store.stabilization_level == 0)}
 
 
+def variant_config(config, *, dtype: str, step: float | None = None, order: int | None = None):
+    """``config`` with one HOSM step (or order) for every sea, no ``steep_*`` split, and ``dtype``."""
+    physics = config.physics
+    if step is not None:
+        physics = dataclasses.replace(physics, dt=step, steep_dt=None)
+    if order is not None:
+        physics = dataclasses.replace(physics, order=order, steep_order=None)
+    if physics.steep_dt is None and physics.steep_order is None:
+        physics = dataclasses.replace(physics, steep_from=None)
+    return dataclasses.replace(config, dtype=dtype, physics=physics)
+
+
 def compare_files(new_path: str, old_path: str) -> None:
     """Print the per-(Lp, eps) table of ``--compare-files``."""
     from pinowave.data.reader import WaveStore
@@ -106,6 +122,7 @@ def main() -> None:
     parser.add_argument("--replicates", type=int, default=2, help="samples per sea (the first ones that qualify)")
     parser.add_argument("--steps", type=float, nargs="+", default=[0.1, 0.2], help="HOSM steps to compare [s]")
     parser.add_argument("--reference-step", type=float, default=0.05)
+    parser.add_argument("--orders", type=int, nargs="+", help="compare HOSM orders (at the config's steps) instead")
     parser.add_argument("--reference-dtype", default="float64")
     parser.add_argument("--bands", type=float, nargs="+", default=[5.0, 2.0], help="low-pass cutoffs in k_p")
     parser.add_argument("--untouched-in", default=None, help="a file of the same config: keep its level-0 samples")
@@ -126,7 +143,7 @@ def main() -> None:
     future = slice(grid.n_steps_out, None)
 
     seas = [tuple(float(v) for v in sea.split(":")) for sea in args.seas]
-    by_lp: dict[float, list] = {}
+    by_lp: dict[tuple[float, float | None], list] = {}
     for lp, eps in seas:
         chosen = [
             s
@@ -135,29 +152,35 @@ def main() -> None:
         ][: args.replicates]
         if not chosen:
             print(f"Lp = {lp:g} m, eps = {eps:g}: no qualifying sample")
-        by_lp.setdefault(lp, []).extend(chosen)
+        # one batch per Lp and step, as the generator forms them (physics.steep_dt)
+        by_lp.setdefault((lp, config.physics.time_step(eps)), []).extend(chosen)
 
-    variants = [("reference", args.reference_step, args.reference_dtype)] + [
-        (f"dt {step:g}", step, config.dtype) for step in args.steps
-    ]
+    if args.orders:
+        orders = sorted(args.orders)
+        variants = [("reference", variant_config(config, dtype=args.reference_dtype, order=orders[-1]))] + [
+            (f"M {order}", variant_config(config, dtype=config.dtype, order=order)) for order in orders[:-1]
+        ]
+    else:
+        variants = [("reference", variant_config(config, dtype=args.reference_dtype, step=args.reference_step))] + [
+            (f"dt {step:g}", variant_config(config, dtype=config.dtype, step=step)) for step in args.steps
+        ]
     header = "Lp     eps   sample  variant      " + "  ".join(
         f"rec<{b:g}kp  fut<{b:g}kp" for b in args.bands
     ) + "  rec full  fut full"
     print(header)
-    totals = {name: 0.0 for name, _, _ in variants}
-    for lp, samples in by_lp.items():
+    totals = {name: 0.0 for name, _ in variants}
+    for (lp, _), samples in by_lp.items():
         if not samples:
             continue
         k_p = 2 * math.pi / lp
         runs = {}
-        for name, step, dtype in variants:
-            variant = dataclasses.replace(config, dtype=dtype, physics=dataclasses.replace(config.physics, dt=step))
+        for name, variant in variants:
             started = time.perf_counter()
             report = simulate_periodic(variant, samples)
             totals[name] += time.perf_counter() - started
             runs[name] = report
         reference = runs["reference"]
-        for name, _, _ in variants[1:]:
+        for name, _ in variants[1:]:
             report = runs[name]
             for row, sample in enumerate(samples):
                 if bool(report.diverged[row]) or bool(reference.diverged[row]):
@@ -179,7 +202,7 @@ def main() -> None:
                 )
     print("wall time per variant [s]: " + ", ".join(f"{name}: {seconds:.1f}" for name, seconds in totals.items()))
     base = variants[1][0]
-    for name, _, _ in variants[2:]:
+    for name, _ in variants[2:]:
         print(f"{name} / {base}: {totals[name] / totals[base]:.2f}")
 
 
