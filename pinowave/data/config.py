@@ -197,7 +197,7 @@ class PhysicsConfig:
             sea takes ``order``). The truncated series of order M conserves the energy only
             to an error that grows with the steepness: at M = 4 the untouched seas of
             eps >= 0.10 drift by up to 1e-2 over the run, at M = 6 ten times less (the time
-            step and float64 change nothing; docs/physics.md, "Where the drift comes from").
+            step and float64 change nothing; docs/physics.md, "The HOSM order").
             Samples of different steps or orders never share a batch.
         max_wavenumber_factor: Optional low-pass of every simulation, k <= factor * k_p
             (None, the default: every mode of the grid). It changes how the energetic waves
