@@ -71,9 +71,9 @@ def variant_config(config, *, dtype: str, step: float | None = None, order: int 
     if step is not None:
         physics = dataclasses.replace(physics, dt=step, steep_dt=None)
     if order is not None:
-        physics = dataclasses.replace(physics, order=order, steep_order=None)
-    if physics.steep_dt is None and physics.steep_order is None:
-        physics = dataclasses.replace(physics, steep_from=None)
+        physics = dataclasses.replace(physics, order=order, steep_order=None, steep_order_from=None)
+    if physics.steep_dt is None and (physics.steep_order is None or physics.steep_order_from is not None):
+        physics = dataclasses.replace(physics, steep_from=None)  # no longer used
     return dataclasses.replace(config, dtype=dtype, physics=physics)
 
 

@@ -124,6 +124,18 @@ def test_quickstart_config_fits_the_pino_padding():
         ({"physics": {"steep_order": 6}}, "physics.steep_from = None: must be set together with physics.steep_order"),
         ({"physics": {"steep_order": 0, "steep_from": 0.1}}, "physics.steep_order = 0: must be an integer >= 1"),
         (
+            {"physics": {"steep_order_from": 0.05}},
+            "physics.steep_order = None: must be set together with physics.steep_order_from",
+        ),
+        (
+            {"physics": {"steep_order": 6, "steep_order_from": 0.05, "steep_from": 0.1}},
+            "physics.steep_dt = None: must be set together with physics.steep_from",
+        ),
+        (
+            {"physics": {"steep_order": 6, "steep_order_from": 0.0}},
+            r"physics.steep_order_from = 0.0: must lie in \(0, 1\)",
+        ),
+        (
             {"physics": {"steep_dt": 0.3, "steep_from": 0.05}},
             "physics.steep_dt = 0.3: does not divide grid.dt_out = 0.5 s",
         ),
@@ -312,6 +324,36 @@ def test_steep_seas_take_their_own_order_as_a_run_of_that_order_would(tiny_refer
         np.testing.assert_array_equal(eta, same_order.read(sample.index, "eta")["eta"])
         if sample.steepness >= 0.05:  # and the order changed the steep sea
             assert not np.array_equal(eta, fourth.read(sample.index, "eta")["eta"])
+
+
+def test_the_order_and_the_step_take_their_own_steepness_thresholds():
+    # the paper config's split: order 6 from eps 0.08, the finer step only from 0.10
+    physics = {"dt": 0.25, "steep_dt": 0.125, "steep_from": 0.10, "steep_order": 6, "steep_order_from": 0.08}
+    config = GenerationConfig.from_dict(
+        merged(TINY, {"physics": physics, "sea_states": {"steepnesses": [0.03, 0.08, 0.12]}}), "split"
+    )
+    assert [config.physics.batch_key(eps) for eps in (0.03, 0.07, 0.08, 0.09, 0.10, 0.12)] == [
+        (0.25, 4), (0.25, 4), (0.25, 6), (0.25, 6), (0.125, 6), (0.125, 6)
+    ]  # fmt: skip
+    # 0.02 + 6 * 0.01 is 0.07999999999999999 in floating point, and still counts as 0.08
+    assert config.physics.hosm_order(0.02 + 6 * 0.01) == 6
+    batches = plan_batches(config, plan_samples(config))
+    assert len(batches) == 6  # 2 Lp x 3 (step, order) pairs
+    for batch in batches:
+        assert len({config.physics.batch_key(s.steepness) for s in batch}) == 1
+    # the worker pool starts the longest batch first: a finer step and a higher order cost
+    # more, and so does the longer relaxation (20 Tp) of the longer waves
+    cost = {
+        (b[0].peak_wavelength, config.physics.batch_key(b[0].steepness)): generate.estimated_batch_cost(config, b)
+        for b in batches
+    }
+    assert cost[150.0, (0.125, 6)] > cost[150.0, (0.25, 6)] > cost[150.0, (0.25, 4)]
+    assert cost[150.0, (0.25, 4)] > cost[100.0, (0.25, 4)]
+    # without its own threshold the order follows the step's
+    shared = GenerationConfig.from_dict(
+        merged(TINY, {"physics": {"steep_dt": 0.125, "steep_from": 0.10, "steep_order": 6}}), "shared"
+    )
+    assert shared.physics.hosm_order(0.09) == 4 and shared.physics.hosm_order(0.10) == 6
 
 
 # ---------------------------------------------------------------- end to end

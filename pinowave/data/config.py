@@ -173,6 +173,12 @@ KEEPS_THE_PEAK = Constraint(
 )
 
 
+def _at_least(steepness: float, threshold: float | None) -> bool:
+    """Whether a steepness reaches a threshold (None: never), tolerant of the rounding of
+    design values such as 0.02 + 6 * 0.01."""
+    return threshold is not None and steepness >= threshold - 1e-9
+
+
 @dataclass(frozen=True)
 class PhysicsConfig:
     """HOSM settings.
@@ -193,12 +199,16 @@ class PhysicsConfig:
             at the same fidelity. Samples of different steps never share a batch.
         steep_from: Steepness eps = k_p Hs / 2 from which a sea takes ``steep_dt`` and
             ``steep_order``, in (0, 1); set together with at least one of them.
-        steep_order: The HOSM order M of the seas at least ``steep_from`` steep (None: every
-            sea takes ``order``). The truncated series of order M conserves the energy only
+        steep_order: The HOSM order M of the seas at least ``steep_order_from`` steep (None:
+            every sea takes ``order``). The truncated series of order M conserves the energy only
             to an error that grows with the steepness: at M = 4 the untouched seas of
             eps >= 0.10 drift by up to 1e-2 over the run, at M = 6 ten times less (the time
             step and float64 change nothing; docs/physics.md, "The HOSM order").
             Samples of different steps or orders never share a batch.
+        steep_order_from: Steepness from which a sea takes ``steep_order`` (None: from
+            ``steep_from``), in (0, 1). The order's truncation error becomes large at a lower
+            steepness than the step's (docs/physics.md, "The HOSM order"), so the two need
+            their own thresholds.
         max_wavenumber_factor: Optional low-pass of every simulation, k <= factor * k_p
             (None, the default: every mode of the grid). It changes how the energetic waves
             evolve (at 8 k_p, SSP 4e-2 below 5 k_p against the all-mode run after 100 s at
@@ -215,19 +225,18 @@ class PhysicsConfig:
     steep_dt: Annotated[float | None, POSITIVE] = None
     steep_from: Annotated[float | None, within(0.0, 1.0, low_open=True, high_open=True)] = None
     steep_order: Annotated[int | None, at_least(1)] = None
+    steep_order_from: Annotated[float | None, within(0.0, 1.0, low_open=True, high_open=True)] = None
     max_wavenumber_factor: Annotated[float | None, KEEPS_THE_PEAK] = None
     stabilization: StabilizationConfig = field(default_factory=StabilizationConfig)
 
-    def _is_steep(self, steepness: float) -> bool:
-        return self.steep_from is not None and steepness >= self.steep_from - 1e-9
-
     def time_step(self, steepness: float) -> float | None:
         """The HOSM step [s] of a sea of steepness eps (None: the solver's default)."""
-        return self.steep_dt if self.steep_dt is not None and self._is_steep(steepness) else self.dt
+        return self.steep_dt if self.steep_dt is not None and _at_least(steepness, self.steep_from) else self.dt
 
     def hosm_order(self, steepness: float) -> int:
         """The HOSM order M of a sea of steepness eps."""
-        return self.steep_order if self.steep_order is not None and self._is_steep(steepness) else self.order
+        threshold = self.steep_order_from if self.steep_order_from is not None else self.steep_from
+        return self.steep_order if self.steep_order is not None and _at_least(steepness, threshold) else self.order
 
     def batch_key(self, steepness: float) -> tuple[float | None, int]:
         """What the samples of one batch share besides their Lp: (HOSM step, HOSM order)."""
@@ -448,10 +457,20 @@ class GenerationConfig:
         physics = self.physics
         if physics.dt is not None and not _is_multiple(grid.dt_out, physics.dt):
             fail("grid.dt_out", grid.dt_out, f"not a multiple of the HOSM step physics.dt = {physics.dt:g} s")
-        steep_settings = [name for name in ("steep_dt", "steep_order") if getattr(physics, name) is not None]
-        if physics.steep_from is None and steep_settings:
-            fail("physics.steep_from", None, f"must be set together with physics.{steep_settings[0]}")
-        if physics.steep_from is not None and not steep_settings:
+        if physics.steep_order_from is not None and physics.steep_order is None:
+            fail("physics.steep_order", None, "must be set together with physics.steep_order_from")
+        # steep_from sets the step's threshold, and the order's unless steep_order_from does
+        uses_steep_from = [
+            name
+            for name, used in (
+                ("steep_dt", physics.steep_dt is not None),
+                ("steep_order", physics.steep_order is not None and physics.steep_order_from is None),
+            )
+            if used
+        ]
+        if physics.steep_from is None and uses_steep_from:
+            fail("physics.steep_from", None, f"must be set together with physics.{uses_steep_from[0]}")
+        if physics.steep_from is not None and not uses_steep_from:
             fail("physics.steep_dt", None, "must be set together with physics.steep_from (or physics.steep_order)")
         if physics.steep_dt is not None:
             if not _is_multiple(grid.dt_out, physics.steep_dt):

@@ -17,9 +17,10 @@ Per sample (paper Sec. II.C.1, FACTS.md):
 
 Samples sharing a peak wavelength share the relaxation time, so they are integrated together
 in batches of ``batch_size`` (split further where ``physics.steep_dt`` and
-``physics.steep_order`` give the steep seas a finer HOSM step or a higher order). Every sample's phase seed (and noise seed) derives from the base
-seed and (Lp, epsilon, replicate) alone, so a sample is the same whatever else the design
-holds. The split is assigned over the planned design before any simulation (stratified by
+``physics.steep_order`` give the steep seas a finer HOSM step or a higher order; the worker
+pool starts the costliest batches first). Every sample's phase seed (and noise seed) derives
+from the base seed and (Lp, epsilon, replicate) alone, so a sample is the same whatever else
+the design holds. The split is assigned over the planned design before any simulation (stratified by
 (Lp, epsilon), :func:`stratified_split`); a sample that fails at every stabilisation level
 is dropped (listed in the file's ``dropped_samples`` and in the report) and the others keep
 their split, so the split of a sample never depends on the fate of another.
@@ -50,7 +51,7 @@ from pinowave.data.config import ConfigError, GenerationConfig
 from pinowave.data.layout import SPLIT_CODES, Grid, RadarSettings, SampleMetadata, StoreLayout
 from pinowave.data.writer import WaveStoreWriter
 from pinowave.physics.dispersion import angular_frequency
-from pinowave.physics.hosm import SimulationReport, SpectralFilter, simulate, wave_energy
+from pinowave.physics.hosm import SimulationReport, SpectralFilter, default_time_step, simulate, wave_energy
 from pinowave.physics.spectral import spectral_derivative
 from pinowave.physics.spectrum import linear_sea_state
 from pinowave.sensors import buoy_series, radar_snapshots, snapshot_stride
@@ -213,6 +214,31 @@ def plan_batches(config: GenerationConfig, samples: Sequence[PlannedSample]) -> 
         for same_step in groups.values():
             batches.extend(same_step[i : i + config.batch_size] for i in range(0, len(same_step), config.batch_size))
     return batches
+
+
+BATCH_FIXED_COST = 18
+"""Samples' worth of a HOSM step's cost that does not depend on the batch size: on the paper
+grid a step of 16 samples costs about half as much as one of 48 (docs/physics.md, "Performance")."""
+
+
+def estimated_batch_cost(config: GenerationConfig, batch: Sequence[PlannedSample]) -> float:
+    """Relative CPU time of simulating a batch: steps x (batch size + fixed cost) x M^2.
+
+    The right-hand side of order M takes about M^2 transforms and products (M = 6 costs
+    1.9-2.4x M = 4), so the estimate orders batches well enough for the worker pool to start
+    the longest first, without which the steepest batch of the last Lp may run alone at the
+    end while the other cores wait.
+    """
+    sample = batch[0]
+    grid, physics = config.grid, config.physics
+    step, order = physics.batch_key(sample.steepness)
+    if step is None:
+        top = physics.simulated_wavenumber(grid, sample.peak_wavelength)
+        step = min(grid.dt_out, default_time_step(top, config.depth))
+    duration = physics.relaxation_periods * peak_period(sample.peak_wavelength, config.depth) + grid.dt_out * (
+        grid.n_steps_out + grid.n_steps_future
+    )
+    return duration / step * (len(batch) + BATCH_FIXED_COST) * order**2
 
 
 def store_layout(config: GenerationConfig, samples: Sequence[PlannedSample]) -> StoreLayout:
@@ -763,6 +789,8 @@ def generate_dataset(
                 finally:
                     torch.set_num_threads(threads_before)
             elif jobs:
+                # longest first: the pool's cores then finish at about the same time
+                jobs.sort(key=lambda job: estimated_batch_cost(config, job), reverse=True)
                 _run_in_workers(config, jobs, workers, save)
         # this run's drops and those of an interrupted earlier run, in design order
         dropped = [(samples[d.index], d.reason) for d in writer.dropped]

@@ -26,8 +26,9 @@ physics:
   ramp_periods: 5.0       # Dommermuth ramp time constant T_a in Tp (our choice: "a few Tp")
   dt: 0.2                 # s, HOSM step of the seas up to eps = 0.09: SSP <= 3.2e-3 against 0.1 s on every untouched sample (docs/physics.md, "The generator's time step")
   steep_dt: 0.1           # s, the step of the steeper seas, where 0.2 s gives up to 1e-2 on a nearly breaking sample
-  steep_from: 0.10        # eps from which a sea takes steep_dt and steep_order
-  steep_order: 6          # HOSM order of those seas: at M = 4 they are 2-10 % (SSP) off the converged series and drift in energy by up to 1e-2 (docs/physics.md, "The HOSM order")
+  steep_from: 0.10        # eps from which a sea takes steep_dt
+  steep_order: 6          # HOSM order of the seas from steep_order_from: at M = 4 they are 0.5-10 % (SSP) off the converged series and drift in energy by up to 1e-2 (docs/physics.md, "The HOSM order")
+  steep_order_from: 0.07  # M = 4 keeps SSP <= 3.6e-3 against the converged series up to eps = 0.06, 3-8e-3 at 0.07, 0.5-1.4e-2 at 0.08
   max_wavenumber_factor: null  # all modes: a low-pass changes the energetic waves' dynamics (docs/physics.md)
   stabilization:          # only for a sample that diverges with all modes (docs/physics.md, "Steep seas")
     enabled: true
@@ -50,6 +51,6 @@ split:
   val: 0.2
   test: 0.2
   seed: 0
-batch_size: 64            # samples of one Lp, step and order per batch: per Lp, eps 0.02-0.09 (64) at 0.2 s and M = 4, eps 0.10-0.13 (32) at 0.1 s and M = 6, two batches; the steep one's stabilised samples are re-run together (docs/physics.md, "Performance")
+batch_size: 64            # samples of one Lp, step and order per batch: per Lp, eps 0.02-0.06 (40) at 0.2 s and M = 4, 0.07-0.09 (24) at 0.2 s and M = 6, 0.10-0.13 (32) at 0.1 s and M = 6; a batch's stabilised samples are re-run together (docs/physics.md, "Performance")
 dtype: float32           # all-mode float32 agrees with float64 to SSP 3e-4..1.1e-3 at eps 0.13 (docs/physics.md) at half the cost
 device: cpu
