@@ -699,10 +699,13 @@ def test_a_log_file_gets_plain_progress_lines():
     from pinowave.data.generate import _ProgressLines
 
     log = io.StringIO()
-    lines = _ProgressLines(Console(file=log), total=4, resumed=1, interval=3600.0)
-    lines.update(2)  # within the interval: nothing yet
-    lines.update(4)  # the end: always
+    lines = _ProgressLines(Console(file=log), total=4, interval=3600.0)
+    lines.update(2, 0.5)  # within the interval: nothing yet
+    lines.update(4, 1.0)  # the end: always
     assert re.fullmatch(r"pinowave generate: 4 of 4 samples after \d+ s\n", log.getvalue())
-    frequent = _ProgressLines(Console(file=log), total=4, resumed=1, interval=0.0)
-    frequent.update(2)
-    assert re.search(r"2 of 4 samples after \d+ s, about \d+ s left\n$", log.getvalue())
+    frequent = _ProgressLines(Console(file=log), total=4, interval=0.0)
+    frequent.started -= 30.0
+    # the time left follows the share of the work, not of the samples (steep batches first)
+    frequent.update(2, 0.75)
+    seconds_left = int(re.search(r"2 of 4 samples after \d+ s, about (\d+) s left\n$", log.getvalue()).group(1))
+    assert 9 <= seconds_left <= 11

@@ -719,7 +719,6 @@ def generate_dataset(
     from rich.console import Console
     from rich.progress import (
         BarColumn,
-        MofNCompleteColumn,
         Progress,
         TextColumn,
         TimeElapsedColumn,
@@ -741,11 +740,12 @@ def generate_dataset(
         raise ConfigError(f"workers = {workers}: parallel worker processes are for device 'cpu', not {config.device!r}")
     samples = plan_samples(config)
     console = Console(file=stream or sys.stderr, highlight=False)
+    # The bar and its ETA advance by the estimated work of each batch, not by its samples:
+    # the steep batches cost several times more per sample and run first.
     columns = (
         TextColumn("[bold]generate[/]"),
         BarColumn(),
-        MofNCompleteColumn(),
-        TextColumn("samples"),
+        TextColumn("{task.fields[samples_done]}/" + str(len(samples)) + " samples"),
         TimeElapsedColumn(),
         TextColumn("ETA"),
         TimeRemainingColumn(),
@@ -759,20 +759,29 @@ def generate_dataset(
             pending = [s for s, todo in zip(batch, writer.is_pending([s.index for s in batch])) if todo]
             if pending:
                 jobs.append(pending)
+        # longest first: the cores of a worker pool then finish at about the same time
+        jobs.sort(key=lambda job: estimated_batch_cost(config, job), reverse=True)
+        work = {job[0].index: estimated_batch_cost(config, job) for job in jobs}  # a job's first sample names it
         with Progress(*columns, console=console, disable=not progress, transient=False) as bar:
-            task = bar.add_task("generate", total=len(samples), completed=n_resumed)
-            log_progress = _ProgressLines(console, len(samples), n_resumed) if progress else None
+            work_total = sum(work.values()) or 1.0
+            task = bar.add_task("generate", total=work_total, samples_done=n_resumed)
+            log_progress = _ProgressLines(console, len(samples)) if progress else None
+            work_done = 0.0
 
             def save(result: _BatchResult) -> None:
+                nonlocal work_done
                 # drop first: a crash before the write resumes with exactly the survivors,
                 # the batch an uninterrupted run integrates next
                 for reason in dict.fromkeys(r for _, r in result.dropped):
                     writer.drop([s.index for s, r in result.dropped if r == reason], reason)
                 if result.kept:
                     writer.write([s.index for s in result.kept], **result.fields)
-                bar.update(task, completed=writer.n_written + len(writer.dropped))
+                first = min(s.index for s in [*result.kept, *(s for s, _ in result.dropped)])
+                work_done += work[first]
+                samples_done = writer.n_written + len(writer.dropped)
+                bar.update(task, completed=work_done, samples_done=samples_done)
                 if log_progress is not None:
-                    log_progress.update(writer.n_written + len(writer.dropped))
+                    log_progress.update(samples_done, work_done / work_total)
 
             if workers == 1:
                 threads_before = torch.get_num_threads()
@@ -780,17 +789,14 @@ def generate_dataset(
                     torch.set_num_threads(threads)
                 try:
                     for job in jobs:
-                        done_before, size = writer.n_written + len(writer.dropped), len(job)
 
-                        def show(fraction: float, done_before: int = done_before, size: int = size) -> None:
-                            bar.update(task, completed=done_before + fraction * size)
+                        def show(fraction: float, before: float = work_done, size: float = work[job[0].index]) -> None:
+                            bar.update(task, completed=before + fraction * size)
 
                         save(_run_batch(config, job, show if progress else None))
                 finally:
                     torch.set_num_threads(threads_before)
             elif jobs:
-                # longest first: the pool's cores then finish at about the same time
-                jobs.sort(key=lambda job: estimated_batch_cost(config, job), reverse=True)
                 _run_in_workers(config, jobs, workers, save)
         # this run's drops and those of an interrupted earlier run, in design order
         dropped = [(samples[d.index], d.reason) for d in writer.dropped]
@@ -820,19 +826,25 @@ class _ProgressLines:
     (``nohup ... > gen.log``), one line at most every ``interval`` seconds and one at the end.
     """
 
-    def __init__(self, console, total: int, resumed: int, interval: float = 60.0) -> None:
-        self.console, self.total, self.resumed, self.interval = console, total, resumed, interval
+    def __init__(self, console, total: int, interval: float = 60.0) -> None:
+        self.console, self.total, self.interval = console, total, interval
         self.started = self.last = time.perf_counter()
 
-    def update(self, done: int) -> None:
+    def update(self, done: int, work_fraction: float) -> None:
+        """``done`` samples of ``total`` (resumed ones included); ``work_fraction``: the share
+        of this run's estimated work done, which sets the time left."""
         if self.console.is_terminal:
             return
         now = time.perf_counter()
         if now - self.last < self.interval and done < self.total:
             return
         self.last = now
-        elapsed, new = now - self.started, done - self.resumed
-        remaining = f", about {elapsed / new * (self.total - done):.0f} s left" if 0 < new and done < self.total else ""
+        elapsed = now - self.started
+        remaining = (
+            f", about {elapsed / work_fraction * (1.0 - work_fraction):.0f} s left"
+            if 0 < work_fraction and done < self.total
+            else ""
+        )
         self.console.print(
             f"pinowave generate: {done} of {self.total} samples after {elapsed:.0f} s{remaining}", soft_wrap=True
         )
