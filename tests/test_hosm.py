@@ -511,3 +511,17 @@ def test_simulate_rejects_bad_arguments(kwargs, message):
     field = torch.zeros(16, dtype=torch.float64)
     with pytest.raises(PhysicsInputError, match=message):
         simulate(field, field, dx=1.0, depth=10.0, **kwargs)
+
+
+def test_fft_sizes_are_even_fast_lengths_at_least_the_minimum():
+    from pinowave.physics.hosm import FAST_ODD_FACTORS, fft_friendly_size
+
+    for minimum in range(1, 3000):
+        n = fft_friendly_size(minimum)
+        odd = n
+        while odd % 2 == 0:
+            odd //= 2
+        assert n >= minimum and n % 2 == 0 and FAST_ODD_FACTORS % odd == 0, (minimum, n)
+        assert n <= 1.2 * minimum + 2  # never much longer than asked
+    # the paper grid's dealiased lengths at M = 4 and 6 are already fast; 1250 and 500 are not
+    assert [fft_friendly_size(m) for m in (1280, 1792, 1250, 1000, 500)] == [1280, 1800, 1280, 1024, 512]

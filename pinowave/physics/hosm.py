@@ -281,15 +281,23 @@ class SimulationReport(NamedTuple):
     energy_removed: torch.Tensor
 
 
+FAST_ODD_FACTORS = 225
+"""The odd part of a fast FFT length divides this, 3^2 5^2: longer runs of odd radices are
+slow. On this project's CPU (MKL, float32 and float64) lengths 1000, 1250, 1350, 1458,
+1500, 1944 and 2000 cost 1.3-1.9x per point what 1024-1296 and 1440 do, and the forecast's
+M = 4 propagation on the quickstart grid takes 0.63x the time on 1280 points instead of 1250
+(docs/forecast.md, "Latency")."""
+
+
 def fft_friendly_size(minimum: int) -> int:
-    """Smallest even n >= minimum whose prime factors are 2, 3 and 5 (fast FFT lengths)."""
+    """Smallest even n >= minimum whose odd part divides ``FAST_ODD_FACTORS`` (n = 2^a 3^b 5^c
+    with b, c <= 2): a length the FFT libraries transform fast."""
     n = minimum + minimum % 2
     while True:
         rest = n
-        for prime in (2, 3, 5):
-            while rest % prime == 0:
-                rest //= prime
-        if rest == 1:
+        while rest % 2 == 0:
+            rest //= 2
+        if FAST_ODD_FACTORS % rest == 0:
             return n
         n += 2
 
