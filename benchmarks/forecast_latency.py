@@ -15,7 +15,7 @@ either, as long as it does not diverge).
 
     python benchmarks/forecast_latency.py                     # quickstart-size model and grid
     python benchmarks/forecast_latency.py --preset paper      # paper grid, CPU-preset model
-    python benchmarks/forecast_latency.py --preset paper --layers 3 --modes 128 --width 32  # paper model
+    python benchmarks/forecast_latency.py --preset paper --layers 3 --modes 128 --width 64  # paper model, 805 M weights
 
 The last line printed is ``SUMMARY {json}``.
 """
