@@ -2,7 +2,8 @@
 # 211), 50 radar snapshots in, one calibration buoy (x = 972.7 m) in the sensor loss only, a
 # CPU-sized PINO trained for 28 min (trainer.max_time) on 2 cores: 21 epochs of ~80 s on the
 # development machine (results in docs/radar.md: test SSP(eta) 0.1607, SSP(Phi^s) 0.1260 on
-# the all-mode dataset of the default generator; the paper's GPU model: 0.1341).
+# the all-mode dataset of the M = 4 generator, 0.1612 / 0.1278 on the current default's; the
+# paper's GPU model: 0.1341).
 #
 #   pinowave generate --config conf/data/paper.yaml --out data/paper.h5    # once (CPU-heavy: 23-35 min here)
 #   pinowave fit --config conf/cpu_radar.yaml
