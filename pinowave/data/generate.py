@@ -759,9 +759,9 @@ def generate_dataset(
             pending = [s for s, todo in zip(batch, writer.is_pending([s.index for s in batch])) if todo]
             if pending:
                 jobs.append(pending)
-        # longest first: the cores of a worker pool then finish at about the same time
-        jobs.sort(key=lambda job: estimated_batch_cost(config, job), reverse=True)
         work = {job[0].index: estimated_batch_cost(config, job) for job in jobs}  # a job's first sample names it
+        # longest first: the cores of a worker pool then finish at about the same time
+        jobs.sort(key=lambda job: work[job[0].index], reverse=True)
         with Progress(*columns, console=console, disable=not progress, transient=False) as bar:
             work_total = sum(work.values()) or 1.0
             task = bar.add_task("generate", total=work_total, samples_done=n_resumed)

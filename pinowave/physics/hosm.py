@@ -285,8 +285,8 @@ FAST_ODD_FACTORS = 225
 """The odd part of a fast FFT length divides this, 3^2 5^2: longer runs of odd radices are
 slow. On this project's CPU (MKL, float32 and float64) lengths 1000, 1250, 1350, 1458,
 1500, 1944 and 2000 cost 1.3-1.9x per point what 1024-1296 and 1440 do, and the forecast's
-M = 4 propagation on the quickstart grid takes 0.63x the time on 1280 points instead of 1250
-(docs/forecast.md, "Latency")."""
+M = 4 propagation on the quickstart grid (512 / 1280 points instead of 500 / 1250) takes a
+median 0.92x the time on 1 thread and 0.64x on 2 (docs/forecast.md, "Latency")."""
 
 
 def fft_friendly_size(minimum: int) -> int:
