@@ -320,7 +320,8 @@ def build_section(
         error: The error class to raise.
         prefix: Dotted path of this section (``"physics."``).
         parsers: Field name -> ``parse(value, dotted_key)`` for fields that take more than a
-            scalar (ranges, lists); they raise ``error`` themselves.
+            scalar (ranges, lists, a section with free-form options); they take precedence over the
+            field's type and raise ``error`` themselves.
     """
 
     def fail(key: str, value: Any, reason: str) -> typing.NoReturn:
@@ -343,12 +344,12 @@ def _build_fields(cls, data, source, error, prefix, parsers):
             hint = f"; did you mean {close[0]!r}?" if close else f" (expected one of {', '.join(names)})"
             raise error(f"{source}: unknown key {prefix + str(key)!r}{hint}")
         full_key = prefix + key
-        if dataclasses.is_dataclass(hints[key]):
+        if key in parsers:
+            values[key] = parsers[key](value, full_key)
+        elif dataclasses.is_dataclass(hints[key]):
             values[key] = _build_fields(
                 hints[key], {} if value is None else value, source, error, full_key + ".", parsers
             )
-        elif key in parsers:
-            values[key] = parsers[key](value, full_key)
         else:
             values[key] = _scalar(value, hints[key], full_key, source, error)
     return cls(**values)

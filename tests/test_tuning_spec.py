@@ -103,7 +103,7 @@ def _with(**changes):
         ),
         (
             _with(search_space={"model.width": {"type": "int", "low": 16.5, "high": 64}}),
-            "low must be an integer",
+            "search_space.model.width.low = 16.5: expected an integer",
         ),
         (
             _with(search_space={"model.lr": {"type": "float", "low": 0, "high": 1, "log": True}}),
@@ -117,7 +117,7 @@ def _with(**changes):
             _with(
                 search_space={"model.layers": {"type": "int", "low": 1, "high": 3, "choices": [1]}}
             ),
-            "'choices' does not apply to int parameters",
+            "unknown key 'search_space.model.layers.choices' (expected one of type, low, high, step, log)",
         ),
         (
             _with(search_space={"model.lr": {"type": "float", "low": 1e-4, "high": 1e-2}}),
@@ -143,7 +143,7 @@ def _with(**changes):
         ),
         (_with(enqueue=[{"model.layers": 2}]), "enqueue does not apply to a grid study"),
         (_with(base_config="missing.yaml"), "base_config 'missing.yaml' not found"),
-        (_with(paper_case="C"), "paper_case must be A (buoys) or B (radar)"),
+        (_with(paper_case="C"), "paper_case = 'C': must be A (buoys) or B (radar)"),
         (
             _with(resilience={"heartbeat_interval": 60, "grace_period": 30}),
             "grace_period (30.0) must exceed heartbeat_interval (60.0)",

@@ -20,24 +20,26 @@ rather than an hour of training. The layout::
     enqueue: []                          # parameter sets to try first (not for grid studies)
     resilience: {heartbeat_interval: 30, grace_period: 120, max_retries: 2}
 
-Which keys exist in the training config is checked separately
-(:func:`check_config_keys`), since that needs the training layer.
+The sections are dataclasses read by :func:`pinowave.configs.build_section` (unknown keys,
+types and declared ranges); what is written here by hand relates several keys, or asks Optuna
+(a sampler's options, an ``enqueue`` point's distribution). Which keys exist in the training
+config is checked separately (:func:`check_config_keys`), since that needs the training layer.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import inspect
 import itertools
-import math
-from collections.abc import Collection, Mapping
+from collections.abc import Callable, Collection, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, NoReturn
 
 import optuna
 
-from pinowave.configs import POSITIVE, at_least, build_section, one_of, read_yaml_file
+from pinowave.configs import FINITE, POSITIVE, Constraint, at_least, build_section, one_of, read_yaml_file
 from pinowave.tuning.errors import StudyFileError
 from pinowave.tuning.optuna_internals import distribution_contains
 
@@ -47,6 +49,7 @@ PARAMETER_TYPES = ("categorical", "int", "float")
 OBJECTIVE_METRICS = ("val_loss", "val_ssp")
 DIRECTIONS = ("minimize", "maximize")
 PAPER_CASES = ("A", "B")
+PAPER_CASE = Constraint(lambda case: case in PAPER_CASES, "must be A (buoys) or B (radar)")
 
 SAMPLERS: dict[str, type[optuna.samplers.BaseSampler]] = {
     "grid": optuna.samplers.GridSampler,
@@ -61,18 +64,14 @@ PRUNERS: dict[str, type[optuna.pruners.BasePruner]] = {
     "threshold": optuna.pruners.ThresholdPruner,
 }
 
-_TOP_LEVEL_KEYS = {
-    "study_name", "base_config", "overrides", "search_space", "sampler", "objective",
-    "pruning", "budget", "storage", "paper_case", "enqueue", "resilience",
-}  # fmt: skip
-
 
 @dataclass(frozen=True)
 class ParameterSpec:
     """One searched hyperparameter: a key of the training config and its distribution.
 
     The Optuna parameter name is the config key itself (``model.layers``), so a trial's
-    parameters read as the overrides they stand for.
+    parameters read as the overrides they stand for. ``low``, ``high`` and ``step`` are ints
+    for an ``int`` parameter, floats for a ``float`` one.
     """
 
     key: str
@@ -93,22 +92,15 @@ class ParameterSpec:
         if self.kind == "categorical":
             return optuna.distributions.CategoricalDistribution(self.choices)
         if self.kind == "int":
-            return optuna.distributions.IntDistribution(
-                int(self.low), int(self.high), log=self.log, step=int(self.step or 1)
-            )
-        return optuna.distributions.FloatDistribution(
-            self.low, self.high, log=self.log, step=self.step
-        )
+            return optuna.distributions.IntDistribution(self.low, self.high, log=self.log, step=self.step or 1)
+        return optuna.distributions.FloatDistribution(self.low, self.high, log=self.log, step=self.step)
 
     def suggest(self, trial: optuna.Trial) -> ParamValue:
         """Draw this parameter for ``trial`` (a queued trial reads back its fixed value)."""
         if self.kind == "categorical":
             return trial.suggest_categorical(self.key, self.choices)
         if self.kind == "int":
-            step = int(self.step or 1)
-            return trial.suggest_int(
-                self.key, int(self.low), int(self.high), step=step, log=self.log
-            )
+            return trial.suggest_int(self.key, self.low, self.high, step=self.step or 1, log=self.log)
         return trial.suggest_float(self.key, self.low, self.high, step=self.step, log=self.log)
 
     def grid_values(self) -> tuple[ParamValue, ...]:
@@ -116,12 +108,42 @@ class ParameterSpec:
         if self.kind == "categorical":
             return self.choices
         if self.kind == "int":
-            return tuple(range(int(self.low), int(self.high) + 1, int(self.step or 1)))
+            return tuple(range(self.low, self.high + 1, self.step or 1))
         raise ValueError(f"{self.key} is a float range")
 
     def override(self, value: ParamValue) -> str:
         """The training CLI override that sets this parameter, e.g. ``--model.layers=3``."""
-        return f"--{self.key}={_yaml_scalar(value)}"
+        text = "null" if value is None else str(value).lower() if isinstance(value, bool) else str(value)
+        return f"--{self.key}={text}"
+
+    def to_dict(self) -> dict[str, Any]:
+        """As a study file writes it (stored with the study: keep the form stable)."""
+        if self.kind == "categorical":
+            return {"type": "categorical", "choices": list(self.choices)}
+        out: dict[str, Any] = {"type": self.kind, "low": self.low, "high": self.high}
+        if self.step is not None:
+            out["step"] = self.step
+        if self.log:
+            out["log"] = True
+        return out
+
+
+@dataclass(frozen=True)
+class _IntRange:
+    type: str = "int"
+    low: int = 0
+    high: int = 0
+    step: Annotated[int | None, at_least(1)] = None
+    log: bool = False
+
+
+@dataclass(frozen=True)
+class _FloatRange:
+    type: str = "float"
+    low: Annotated[float, FINITE] = 0.0
+    high: Annotated[float, FINITE] = 0.0
+    step: Annotated[float | None, POSITIVE] = None
+    log: bool = False
 
 
 @dataclass(frozen=True)
@@ -178,22 +200,29 @@ class ResilienceSpec:
 
 @dataclass(frozen=True)
 class StudySpec:
-    """A parsed and checked study file."""
+    """A parsed and checked study file (its sections as in the module docstring)."""
 
-    path: Path
-    study_name: str
-    base_config: Path
-    search_space: tuple[ParameterSpec, ...]
+    path: Path = Path()
+    study_name: str = ""
+    base_config: Path = Path()
+    search_space: tuple[ParameterSpec, ...] = ()
     overrides: tuple[str, ...] = ()
     sampler: SamplerSpec = SamplerSpec()
     objective: ObjectiveSpec = ObjectiveSpec()
     pruning: PruningSpec = PruningSpec()
-    n_trials: int | None = None
-    timeout: float | None = None
+    budget: BudgetSpec = BudgetSpec()
     storage: str | None = None
-    paper_case: str | None = None
+    paper_case: Annotated[str | None, PAPER_CASE] = None
     enqueue: tuple[Mapping[str, ParamValue], ...] = ()
     resilience: ResilienceSpec = ResilienceSpec()
+
+    @property
+    def n_trials(self) -> int | None:
+        return self.budget.n_trials
+
+    @property
+    def timeout(self) -> float | None:
+        return self.budget.timeout
 
     @property
     def parameter_keys(self) -> tuple[str, ...]:
@@ -201,27 +230,19 @@ class StudySpec:
 
     def parameter(self, key: str) -> ParameterSpec:
         """The searched parameter with this config key."""
-        for parameter in self.search_space:
-            if parameter.key == key:
-                return parameter
-        raise KeyError(key)
+        return next(p for p in self.search_space if p.key == key)
 
     def grid_points(self) -> list[dict[str, ParamValue]]:
         """Every point of the grid, in the order of the search space (first key slowest)."""
         values = [p.grid_values() for p in self.search_space]
-        return [
-            dict(zip(self.parameter_keys, point, strict=True))
-            for point in itertools.product(*values)
-        ]
+        return [dict(zip(self.parameter_keys, point, strict=True)) for point in itertools.product(*values)]
 
     @property
     def trial_budget(self) -> int | None:
         """Total trials over all workers: ``n_trials``, or the grid size for a grid study."""
-        if self.n_trials is not None:
-            return self.n_trials
-        if self.sampler.is_grid:
+        if self.n_trials is None and self.sampler.is_grid:
             return len(self.grid_points())
-        return None
+        return self.n_trials
 
     def suggest(self, trial: optuna.Trial) -> dict[str, ParamValue]:
         """Draw (or, for queued trials, read back) every searched parameter of ``trial``."""
@@ -237,14 +258,10 @@ class StudySpec:
             "study_name": self.study_name,
             "base_config": str(self.base_config),
             "overrides": list(self.overrides),
-            "search_space": {p.key: _parameter_to_dict(p) for p in self.search_space},
+            "search_space": {p.key: p.to_dict() for p in self.search_space},
             "sampler": {"name": self.sampler.name, **self.sampler.options},
             "objective": dataclasses.asdict(self.objective),
-            "pruning": {
-                "enabled": self.pruning.enabled,
-                "pruner": self.pruning.pruner,
-                **self.pruning.options,
-            },
+            "pruning": {"enabled": self.pruning.enabled, "pruner": self.pruning.pruner, **self.pruning.options},
             "budget": {"n_trials": self.trial_budget, "timeout": self.timeout},
             "paper_case": self.paper_case,
         }
@@ -272,38 +289,173 @@ def load_study_spec(
     """
     path = Path(path)
     where = str(path)
+
+    def fail(message: str) -> NoReturn:
+        raise StudyFileError(f"{where}: {message}")
+
     raw = read_yaml_file(path, StudyFileError, "study file")
     if not isinstance(raw, dict):
-        raise StudyFileError(f"{where}: expected a mapping of study settings, got {_kind(raw)}")
-    unknown = sorted(set(raw) - _TOP_LEVEL_KEYS)
-    if unknown:
-        raise StudyFileError(
-            f"{where}: unknown key {unknown[0]!r} "
-            f"(expected one of {', '.join(sorted(_TOP_LEVEL_KEYS))})"
-        )
+        fail(f"expected a mapping of study settings, got {'nothing' if raw is None else type(raw).__name__}")
+    if "path" in raw:
+        fail("unknown key 'path' (the study file's own path is not a setting)")
+    raw = {**raw, **{k: v for k, v in (("study_name", study_name), ("storage", storage)) if v is not None}}
+    given = {k: v for k, v in (("n_trials", n_trials), ("timeout", timeout)) if v is not None}
+    if given and isinstance(raw.get("budget") or {}, Mapping):
+        raw["budget"] = {**(raw.get("budget") or {}), **given}
 
-    budget = build_section(BudgetSpec, raw.get("budget"), where, StudyFileError, "budget.")
-    given = {key: value for key, value in (("n_trials", n_trials), ("timeout", timeout)) if value is not None}
-    if given:
-        budget = build_section(BudgetSpec, {**dataclasses.asdict(budget), **given}, where, StudyFileError, "budget.")
-    spec = StudySpec(
-        path=path,
-        study_name=_study_name(study_name or raw.get("study_name", path.stem), where),
-        base_config=_base_config(raw, path),
-        overrides=_overrides(raw.get("overrides"), where),
-        search_space=_search_space(raw.get("search_space"), where),
-        sampler=_sampler(raw.get("sampler"), where),
-        objective=build_section(ObjectiveSpec, raw.get("objective"), where, StudyFileError, "objective."),
-        pruning=_pruning(raw.get("pruning"), where),
-        n_trials=budget.n_trials,
-        timeout=budget.timeout,
-        storage=_storage(storage or raw.get("storage"), where),
-        paper_case=_paper_case(raw.get("paper_case"), where),
-        resilience=_resilience(raw.get("resilience"), where),
-    )
-    spec = dataclasses.replace(spec, enqueue=_enqueue(raw.get("enqueue"), spec, where))
-    _check_consistency(spec, where)
+    def text(value: Any, key: str, what: str = "a non-empty string") -> str:
+        if not isinstance(value, str) or not value.strip():
+            fail(f"{key} must be {what}, got {value!r}")
+        return value.strip()
+
+    def base_config(value: Any, key: str) -> Path:
+        if not isinstance(value, str) or not value:
+            fail(f"base_config must name the training config file, got {value!r}")
+        base = (path.parent / value).resolve()
+        if not base.is_file():
+            fail(f"base_config {value!r} not found (looked for {base})")
+        return base
+
+    def overrides(value: Any, key: str) -> tuple[str, ...]:
+        if not isinstance(value, list | None):
+            fail(f"overrides must be a list of '--key=value' strings, got {type(value).__name__}")
+        for item in value or ():
+            if not isinstance(item, str) or not item.startswith("--") or "=" not in item:
+                fail(f"override {item!r} is not of the form '--key=value'")
+        return tuple(value or ())
+
+    def search_space(value: Any, key: str) -> tuple[ParameterSpec, ...]:
+        if not isinstance(value, dict) or not value:
+            fail("search_space must map at least one config key to its values")
+        return tuple(_parameter(name, item, where) for name, item in value.items())
+
+    def options(registry: Mapping[str, type], name_key: str, default: str) -> Any:
+        def parse(value: Any, section: str) -> tuple[str, dict[str, Any]]:
+            if not isinstance(value, dict | None):
+                fail(f"{section} must be a mapping, got {type(value).__name__}")
+            settings = dict(value or {})
+            enabled = settings.pop("enabled", False) if section == "pruning" else None
+            if section == "pruning" and not isinstance(enabled, bool):
+                fail(f"pruning.enabled must be true or false, got {enabled!r}")
+            name = settings.pop(name_key, default)
+            if name not in registry:
+                fail(f"{section}.{name_key} {name!r} is unknown (expected one of {', '.join(registry)})")
+            accepted = set(inspect.signature(registry[name]).parameters) - {"self", "search_space"}
+            for option in settings:
+                if option not in accepted:
+                    fail(
+                        f"{section}.{option} is not an option of the {name} {section} "
+                        f"(expected one of {', '.join(sorted(accepted))})"
+                    )
+            if section == "pruning":
+                return PruningSpec(enabled, name, settings)
+            return SamplerSpec(name, settings)
+
+        return parse
+
+    def enqueue(value: Any, key: str) -> tuple[dict[str, ParamValue], ...]:
+        if not isinstance(value, list | None):
+            fail(f"enqueue must be a list of parameter mappings, got {type(value).__name__}")
+        return tuple(value or ())
+
+    parsers = {
+        "study_name": text,
+        "storage": lambda value, key: None if value is None else text(value, key, "a URL or a journal file path"),
+        "base_config": base_config,
+        "overrides": overrides,
+        "search_space": search_space,
+        "sampler": options(SAMPLERS, "name", "tpe"),
+        "pruning": options(PRUNERS, "pruner", "median"),
+        "enqueue": enqueue,
+    }
+    spec = build_section(StudySpec, raw, where, StudyFileError, parsers=parsers)
+    spec = dataclasses.replace(spec, path=path, study_name=spec.study_name or path.stem)
+    if "base_config" not in raw:
+        fail("base_config must name the training config file, got None")
+    if not spec.search_space:
+        fail("search_space must map at least one config key to its values")
+    _check_consistency(spec, fail)
     return spec
+
+
+def _parameter(key: Any, item: Any, where: str) -> ParameterSpec:
+    if not isinstance(key, str) or not key or key.startswith("-") or any(c.isspace() for c in key):
+        raise StudyFileError(f"{where}: search_space key {key!r} is not a dotted config key like 'model.layers'")
+    name = f"search_space.{key}"
+    if isinstance(item, list):
+        item = {"type": "categorical", "choices": item}
+    if not isinstance(item, dict):
+        raise StudyFileError(
+            f"{where}: {name} must be a list of choices or a mapping with a type, got {type(item).__name__}"
+        )
+    kind = item.get("type", "categorical" if "choices" in item else None)
+    if kind not in PARAMETER_TYPES:
+        raise StudyFileError(f"{where}: {name}.type must be one of {', '.join(PARAMETER_TYPES)}, got {kind!r}")
+    if kind == "categorical":
+        choices, extra = item.get("choices"), sorted(set(item) - {"type", "choices"})
+        if extra:
+            raise StudyFileError(f"{where}: {name}: {extra[0]!r} does not apply to categorical parameters")
+        if not isinstance(choices, list) or not choices:
+            raise StudyFileError(f"{where}: {name}: categorical parameter needs a non-empty list of choices")
+        for choice in choices:
+            if choice is not None and not isinstance(choice, bool | int | float | str):
+                raise StudyFileError(f"{where}: {name}: choice {choice!r} is not a number, string, boolean or null")
+        if len(set(map(repr, choices))) != len(choices):
+            raise StudyFileError(f"{where}: {name}: choices {choices} contain a value twice")
+        return ParameterSpec(key=key, kind=kind, choices=tuple(choices))
+
+    for bound in ("low", "high"):
+        if bound not in item:
+            raise StudyFileError(f"{where}: {name} needs low and high (a {kind} range)")
+    bounds = build_section(_IntRange if kind == "int" else _FloatRange, item, where, StudyFileError, f"{name}.")
+    low, high, step, log = bounds.low, bounds.high, bounds.step, bounds.log
+    if low >= high:
+        raise StudyFileError(f"{where}: {name}: low ({low}) must be smaller than high ({high})")
+    if log and low <= 0:
+        raise StudyFileError(f"{where}: {name}: a log range needs low > 0, got {low}")
+    if log and step is not None:
+        raise StudyFileError(f"{where}: {name}: step and log cannot be combined")
+    n_steps = (high - low) / (step or 1)
+    if step is not None and abs(n_steps - round(n_steps)) > 1e-9 * max(1.0, abs(n_steps)):
+        raise StudyFileError(f"{where}: {name}: high - low ({high - low}) is not a multiple of step ({step})")
+    return ParameterSpec(key=key, kind=kind, low=low, high=high, step=step, log=log)
+
+
+def _check_consistency(spec: StudySpec, fail: Callable[[str], NoReturn]) -> None:
+    resilience = spec.resilience
+    if resilience.grace_period <= resilience.heartbeat_interval:
+        fail(
+            f"resilience.grace_period ({resilience.grace_period}) must exceed "
+            f"heartbeat_interval ({resilience.heartbeat_interval})"
+        )
+    fixed = {_override_key(o) for o in spec.overrides}
+    for parameter in spec.search_space:
+        if parameter.key in fixed:
+            fail(f"{parameter.key} is both fixed (overrides) and searched (search_space)")
+    if spec.sampler.is_grid:
+        for parameter in spec.search_space:
+            if parameter.kind == "float":
+                fail(
+                    f"the grid sampler needs finite values but search_space.{parameter.key} is a float range "
+                    "(list its values as choices)"
+                )
+        n_points = len(spec.grid_points())
+        if spec.n_trials is not None and spec.n_trials > n_points:
+            fail(f"budget.n_trials={spec.n_trials} exceeds the {n_points} grid points")
+        if spec.enqueue:
+            fail("enqueue does not apply to a grid study (every grid point is queued)")
+    elif spec.n_trials is None and spec.timeout is None:
+        fail(f"a {spec.sampler.name} search needs budget.n_trials or budget.timeout")
+    for index, point in enumerate(spec.enqueue):
+        if not isinstance(point, dict) or set(point) != set(spec.parameter_keys):
+            fail(f"enqueue[{index}] must give exactly the searched keys {', '.join(spec.parameter_keys)}")
+        for key, value in point.items():
+            if not distribution_contains(spec.parameter(key).distribution(), value):
+                fail(f"enqueue[{index}].{key}={value!r} lies outside its search space")
+
+
+def _override_key(override: str) -> str:
+    return override[2:].split("=", 1)[0]
 
 
 def check_config_keys(spec: StudySpec, known_keys: Collection[str], config_name: str) -> None:
@@ -314,11 +466,8 @@ def check_config_keys(spec: StudySpec, known_keys: Collection[str], config_name:
         known_keys: dotted keys the training config accepts (``model.layers``, ...).
         config_name: how to name the training config in the message.
     """
-    fixed = [_override_key(o) for o in spec.overrides]
-    for key, origin in [
-        *((p.key, "search_space") for p in spec.search_space),
-        *((k, "overrides") for k in fixed),
-    ]:
+    searched = [(p.key, "search_space") for p in spec.search_space]
+    for key, origin in [*searched, *((_override_key(o), "overrides") for o in spec.overrides)]:
         if key not in known_keys:
             hint = _closest(key, known_keys)
             raise StudyFileError(
@@ -327,295 +476,9 @@ def check_config_keys(spec: StudySpec, known_keys: Collection[str], config_name:
             )
 
 
-# -- parsing helpers -----------------------------------------------------------------------------
-
-
-def _kind(value: Any) -> str:
-    return "nothing" if value is None else type(value).__name__
-
-
-def _yaml_scalar(value: ParamValue) -> str:
-    if value is None:
-        return "null"
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    return str(value)
-
-
-def _mapping(
-    raw: Mapping[str, Any], key: str, where: str, allowed: set[str] | None = None
-) -> dict[str, Any]:
-    value = raw.get(key)
-    if value is None:
-        return {}
-    if not isinstance(value, dict):
-        raise StudyFileError(f"{where}: {key} must be a mapping, got {_kind(value)}")
-    if allowed is not None:
-        unknown = sorted(set(value) - allowed)
-        if unknown:
-            raise StudyFileError(
-                f"{where}: {key}.{unknown[0]} is not a known setting "
-                f"(expected {', '.join(sorted(allowed))})"
-            )
-    return dict(value)
-
-
-def _study_name(value: Any, where: str) -> str:
-    if not isinstance(value, str) or not value.strip():
-        raise StudyFileError(f"{where}: study_name must be a non-empty string, got {value!r}")
-    return value.strip()
-
-
-def _base_config(raw: Mapping[str, Any], path: Path) -> Path:
-    value = raw.get("base_config")
-    if not isinstance(value, str) or not value:
-        raise StudyFileError(
-            f"{path}: base_config must name the training config file, got {value!r}"
-        )
-    base = Path(value)
-    if not base.is_absolute():
-        base = (path.parent / base).resolve()
-    if not base.is_file():
-        raise StudyFileError(f"{path}: base_config {value!r} not found (looked for {base})")
-    return base
-
-
-def _overrides(value: Any, where: str) -> tuple[str, ...]:
-    if value is None:
-        return ()
-    if not isinstance(value, list):
-        raise StudyFileError(
-            f"{where}: overrides must be a list of '--key=value' strings, got {_kind(value)}"
-        )
-    for item in value:
-        if not isinstance(item, str) or not item.startswith("--") or "=" not in item:
-            raise StudyFileError(f"{where}: override {item!r} is not of the form '--key=value'")
-    return tuple(value)
-
-
-def _override_key(override: str) -> str:
-    return override[2:].split("=", 1)[0]
-
-
-def _search_space(value: Any, where: str) -> tuple[ParameterSpec, ...]:
-    if not isinstance(value, dict) or not value:
-        raise StudyFileError(
-            f"{where}: search_space must map at least one config key to its values"
-        )
-    return tuple(_parameter(key, item, where) for key, item in value.items())
-
-
-def _parameter(key: Any, item: Any, where: str) -> ParameterSpec:
-    if not isinstance(key, str) or not key or key.startswith("-") or any(c.isspace() for c in key):
-        raise StudyFileError(
-            f"{where}: search_space key {key!r} is not a dotted config key like 'model.layers'"
-        )
-    name = f"{where}: search_space.{key}"
-    if isinstance(item, list):
-        item = {"type": "categorical", "choices": item}
-    if not isinstance(item, dict):
-        raise StudyFileError(
-            f"{name} must be a list of choices or a mapping with a type, got {_kind(item)}"
-        )
-    kind = item.get("type", "categorical" if "choices" in item else None)
-    if kind not in PARAMETER_TYPES:
-        raise StudyFileError(
-            f"{name}.type must be one of {', '.join(PARAMETER_TYPES)}, got {kind!r}"
-        )
-    allowed = (
-        {"type", "choices"} if kind == "categorical" else {"type", "low", "high", "step", "log"}
-    )
-    unknown = sorted(set(item) - allowed)
-    if unknown:
-        raise StudyFileError(f"{name}: {unknown[0]!r} does not apply to {kind} parameters")
-
-    if kind == "categorical":
-        choices = item.get("choices")
-        if not isinstance(choices, list) or not choices:
-            raise StudyFileError(f"{name}: categorical parameter needs a non-empty list of choices")
-        for choice in choices:
-            if choice is not None and not isinstance(choice, (bool, int, float, str)):
-                raise StudyFileError(
-                    f"{name}: choice {choice!r} is not a number, string, boolean or null"
-                )
-        if len(set(map(repr, choices))) != len(choices):
-            raise StudyFileError(f"{name}: choices {choices} contain a value twice")
-        return ParameterSpec(key=key, kind=kind, choices=tuple(choices))
-
-    number = _int_field if kind == "int" else _float_field
-    low, high = number(item.get("low"), f"{name}.low"), number(item.get("high"), f"{name}.high")
-    step = None if item.get("step") is None else number(item["step"], f"{name}.step")
-    log = item.get("log", False)
-    if not isinstance(log, bool):
-        raise StudyFileError(f"{name}.log must be true or false, got {log!r}")
-    if low >= high:
-        raise StudyFileError(f"{name}: low ({low}) must be smaller than high ({high})")
-    if log and low <= 0:
-        raise StudyFileError(f"{name}: a log range needs low > 0, got {low}")
-    if log and step is not None:
-        raise StudyFileError(f"{name}: step and log cannot be combined")
-    if step is not None:
-        if step <= 0:
-            raise StudyFileError(f"{name}.step must be positive, got {step}")
-        n_steps = (high - low) / step
-        if abs(n_steps - round(n_steps)) > 1e-9 * max(1.0, abs(n_steps)):
-            raise StudyFileError(
-                f"{name}: high - low ({high - low}) is not a multiple of step ({step})"
-            )
-    return ParameterSpec(key=key, kind=kind, low=low, high=high, step=step, log=log)
-
-
-def _int_field(value: Any, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise StudyFileError(f"{name} must be an integer, got {value!r}")
-    return value
-
-
-def _float_field(value: Any, name: str) -> float:
-    # YAML 1.1 (PyYAML) reads 1e-4 without a dot as a string; accept what float() accepts.
-    if isinstance(value, str):
-        try:
-            value = float(value)
-        except ValueError:
-            pass
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise StudyFileError(f"{name} must be a finite number, got {value!r}")
-    return float(value)
-
-
-def _options(
-    raw: dict[str, Any], name_key: str, registry: Mapping[str, type], where: str, section: str
-) -> tuple[str, dict[str, Any]]:
-    name = raw.pop(name_key)
-    if name not in registry:
-        raise StudyFileError(
-            f"{where}: {section}.{name_key} {name!r} is unknown "
-            f"(expected one of {', '.join(registry)})"
-        )
-    accepted = set(inspect.signature(registry[name]).parameters) - {"self", "search_space"}
-    for option in raw:
-        if option not in accepted:
-            raise StudyFileError(
-                f"{where}: {section}.{option} is not an option of the {name} {section} "
-                f"(expected one of {', '.join(sorted(accepted))})"
-            )
-    return name, raw
-
-
-def _sampler(value: Any, where: str) -> SamplerSpec:
-    raw = _mapping({"sampler": value}, "sampler", where)
-    raw.setdefault("name", "tpe")
-    name, options = _options(raw, "name", SAMPLERS, where, "sampler")
-    return SamplerSpec(name=name, options=options)
-
-
-def _pruning(value: Any, where: str) -> PruningSpec:
-    raw = _mapping({"pruning": value}, "pruning", where)
-    enabled = raw.pop("enabled", False)
-    if not isinstance(enabled, bool):
-        raise StudyFileError(f"{where}: pruning.enabled must be true or false, got {enabled!r}")
-    raw.setdefault("pruner", "median")
-    name, options = _options(raw, "pruner", PRUNERS, where, "pruning")
-    return PruningSpec(enabled=enabled, pruner=name, options=options)
-
-
-def _resilience(value: Any, where: str) -> ResilienceSpec:
-    spec = build_section(ResilienceSpec, value, where, StudyFileError, "resilience.")
-    if spec.grace_period <= spec.heartbeat_interval:
-        raise StudyFileError(
-            f"{where}: resilience.grace_period ({spec.grace_period}) must exceed "
-            f"heartbeat_interval ({spec.heartbeat_interval})"
-        )
-    return spec
-
-
-def _storage(value: Any, where: str) -> str | None:
-    if value is None:
-        return None
-    if not isinstance(value, str) or not value.strip():
-        raise StudyFileError(
-            f"{where}: storage must be a URL or a journal file path, got {value!r}"
-        )
-    return value.strip()
-
-
-def _paper_case(value: Any, where: str) -> str | None:
-    if value is None:
-        return None
-    if value not in PAPER_CASES:
-        raise StudyFileError(f"{where}: paper_case must be A (buoys) or B (radar), got {value!r}")
-    return value
-
-
-def _enqueue(value: Any, spec: StudySpec, where: str) -> tuple[dict[str, ParamValue], ...]:
-    if value is None:
-        return ()
-    if not isinstance(value, list):
-        raise StudyFileError(
-            f"{where}: enqueue must be a list of parameter mappings, got {_kind(value)}"
-        )
-    if value and spec.sampler.is_grid:
-        raise StudyFileError(
-            f"{where}: enqueue does not apply to a grid study (every grid point is queued)"
-        )
-    points = []
-    for index, point in enumerate(value):
-        if not isinstance(point, dict) or set(point) != set(spec.parameter_keys):
-            raise StudyFileError(
-                f"{where}: enqueue[{index}] must give exactly the searched keys "
-                f"{', '.join(spec.parameter_keys)}"
-            )
-        for key, item in point.items():
-            distribution = spec.parameter(key).distribution()
-            if not distribution_contains(distribution, item):
-                raise StudyFileError(
-                    f"{where}: enqueue[{index}].{key}={item!r} lies outside its search space"
-                )
-        points.append(dict(point))
-    return tuple(points)
-
-
-def _check_consistency(spec: StudySpec, where: str) -> None:
-    fixed = {_override_key(o) for o in spec.overrides}
-    for parameter in spec.search_space:
-        if parameter.key in fixed:
-            raise StudyFileError(
-                f"{where}: {parameter.key} is both fixed (overrides) and searched (search_space)"
-            )
-    if spec.sampler.is_grid:
-        for parameter in spec.search_space:
-            if parameter.kind == "float":
-                raise StudyFileError(
-                    f"{where}: the grid sampler needs finite values but "
-                    f"search_space.{parameter.key} is a float range (list its values as choices)"
-                )
-        n_points = len(spec.grid_points())
-        if spec.n_trials is not None and spec.n_trials > n_points:
-            raise StudyFileError(
-                f"{where}: budget.n_trials={spec.n_trials} exceeds the {n_points} grid points"
-            )
-    elif spec.n_trials is None and spec.timeout is None:
-        raise StudyFileError(
-            f"{where}: a {spec.sampler.name} search needs budget.n_trials or budget.timeout"
-        )
-
-
-def _parameter_to_dict(parameter: ParameterSpec) -> dict[str, Any]:
-    if parameter.kind == "categorical":
-        return {"type": "categorical", "choices": list(parameter.choices)}
-    out: dict[str, Any] = {"type": parameter.kind, "low": parameter.low, "high": parameter.high}
-    if parameter.step is not None:
-        out["step"] = parameter.step
-    if parameter.log:
-        out["log"] = True
-    return out
-
-
 def _closest(key: str, known: Collection[str]) -> str | None:
     """A known key with the same parent and a similar last name (``model.layer`` ->
     ``model.layers``); whole-key similarity would suggest ``model.lr`` for ``model.nx``."""
-    import difflib
-
     parent, _, leaf = key.rpartition(".")
     siblings = {k.rpartition(".")[2]: k for k in known if k.rpartition(".")[0] == parent}
     matches = difflib.get_close_matches(leaf, list(siblings), n=1, cutoff=0.75)
@@ -627,10 +490,9 @@ def flatten_keys(config: Mapping[str, Any], prefix: str = "") -> set[str]:
     ``{"model", "model.layers"}``."""
     keys = set()
     for key, value in config.items():
-        dotted = f"{prefix}{key}"
-        keys.add(dotted)
+        keys.add(f"{prefix}{key}")
         if isinstance(value, Mapping):
-            keys |= flatten_keys(value, f"{dotted}.")
+            keys |= flatten_keys(value, f"{prefix}{key}.")
     return keys
 
 
