@@ -2,8 +2,8 @@
 
 ``pinowave sweep --config sweeps/buoy_paper.yaml [--workers N] [--n_trials K] [--timeout S]
 [--storage URL] [--study_name NAME] [--retry_failed] [--register_as NAME]`` checks the study
-file, creates or joins the study and runs trials until the study is done: in this process (one worker) or in ``N`` worker
-processes (``python -m pinowave.tuning.cli``, same options). Rerunning the same command
+file, creates or joins the study and runs trials until the study is done: in this process
+(one worker) or in ``N`` worker processes (``python -m pinowave.tuning.cli``, same options). Rerunning the same command
 resumes an interrupted study; the same command in another shell or on another machine (with a
 shared ``--storage`` and MLflow tracking URI) adds workers to it.
 
@@ -25,11 +25,9 @@ import signal
 import subprocess
 import sys
 import tempfile
-import threading
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import FrameType
 from typing import Optional
 
 import optuna
@@ -49,6 +47,7 @@ from pinowave.tuning.study import (
     retry_failed_trials,
     study_progress,
 )
+from pinowave.tuning.worker import UnexpectedTrialError, interrupt_on_sigterm, run_worker
 
 log = logging.getLogger("pinowave.tuning")
 
@@ -132,7 +131,7 @@ def sweep_worker(
         study_name: Name of the study in the storage.
     """
     _configure_logging()
-    with _interrupt_on_sigterm():
+    with interrupt_on_sigterm():
         try:
             status = _work(open_session(SweepOptions(study_file(config), n_trials, timeout, storage, study_name)))
         except KeyboardInterrupt:
@@ -199,7 +198,7 @@ def worker_main(argv: Sequence[str] | None = None) -> int:
 
 def _sweep(args: SweepOptions, workers: int, retry_failed: bool, register_as: str | None) -> int:
     _configure_logging()
-    with _interrupt_on_sigterm():
+    with interrupt_on_sigterm():
         try:
             session = open_session(args)
         except KeyboardInterrupt:
@@ -230,8 +229,6 @@ def _sweep(args: SweepOptions, workers: int, retry_failed: bool, register_as: st
 def _work(session: Session) -> int:
     """Run trials in this process until the study is done; returns the exit status."""
     from pinowave.tuning.training import train_trial
-    from pinowave.tuning.worker import UnexpectedTrialError, run_worker
-
     def record(study: optuna.Study, trial: optuna.trial.FrozenTrial, _result: object) -> None:
         if session.runs is None or not session.parent_run_id:
             return
@@ -432,34 +429,6 @@ def _configure_logging() -> None:
         log.setLevel(logging.INFO)
         log.propagate = False
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-
-
-class _interrupt_on_sigterm:
-    """Context manager: SIGTERM (``kill``, ``docker stop``) acts like Ctrl-C, once.
-
-    On exit both handlers are restored (Lightning leaves SIGINT ignored after a Ctrl-C during
-    ``fit``, which must not outlive a sweep called from Python).
-    """
-
-    def __enter__(self) -> None:
-        # Signal handlers belong to the main thread; elsewhere (a sweep started from a thread)
-        # SIGTERM keeps its default.
-        self._active = threading.current_thread() is threading.main_thread()
-        if self._active:
-            self._previous_int = signal.getsignal(signal.SIGINT)
-            self._previous_term = signal.signal(signal.SIGTERM, self._raise)
-
-    def __exit__(self, *exc_info: object) -> None:
-        if self._active:
-            signal.signal(signal.SIGTERM, self._previous_term)
-            signal.signal(signal.SIGINT, self._previous_int)
-
-    @staticmethod
-    def _raise(signum: int, frame: FrameType | None) -> None:
-        # A second signal must not interrupt the clean-up that the first one started.
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-        raise KeyboardInterrupt
 
 
 if __name__ == "__main__":

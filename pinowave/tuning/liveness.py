@@ -218,13 +218,22 @@ def fail_and_requeue(
         storage.set_trial_state_values(trial_id(trial), TrialState.FAIL)
     except UpdateFinishedTrialError:
         return False
-    history = [*trial.user_attrs.get(RETRY_HISTORY_ATTR, []), trial.number]
+    if max_retries is None or len(trial.user_attrs.get(RETRY_HISTORY_ATTR, [])) < max_retries:
+        enqueue_rerun(study, trial)
+    return True
+
+
+def enqueue_rerun(study: optuna.Study, trial: FrozenTrial) -> bool:
+    """Queue a new trial with the parameters of ``trial``, recording which attempts it reruns.
+
+    Returns:
+        ``False`` for a trial cut off before it drew its parameters: nothing to rerun (the
+        budget simply lets a fresh trial take its place).
+    """
     # Enqueued parameters count even if the worker died before it suggested them.
     params = {**trial.system_attrs.get("fixed_params", {}), **trial.params}
-    # A trial killed before it drew its parameters has nothing to rerun; the budget simply
-    # lets a fresh trial take its place.
-    if params and (max_retries is None or len(history) <= max_retries):
-        study.enqueue_trial(
-            params, user_attrs={RETRY_OF_ATTR: trial.number, RETRY_HISTORY_ATTR: history}
-        )
+    if not params:
+        return False
+    history = [*trial.user_attrs.get(RETRY_HISTORY_ATTR, []), trial.number]
+    study.enqueue_trial(params, user_attrs={RETRY_OF_ATTR: trial.number, RETRY_HISTORY_ATTR: history})
     return True

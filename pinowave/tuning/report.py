@@ -30,6 +30,7 @@ from optuna.trial import FrozenTrial, TrialState
 
 from pinowave.tracking.studies import FAILURE_KIND_ATTR, FAILURE_REASON_ATTR, N_WEIGHTS
 from pinowave.tuning.errors import TuningError
+from pinowave.tuning.spec import ParameterSpec
 from pinowave.tuning.study import final_trials, stored_spec
 
 # Trial user attrs written by the objective (pinowave.tuning.training) that the table shows.
@@ -170,10 +171,11 @@ def build_report(study: optuna.Study, paper_table: str | Path | None = None) -> 
     labels = [key.rsplit(".", 1)[-1] for key in keys]
     rows = [_row(t, keys, labels, paper_case, paper) for t in final_trials(trials)]
     if (spec.get("sampler") or {}).get("name") == "grid":
-        order = _grid_order(spec["search_space"])
-        rows.sort(
-            key=lambda r: tuple(order[k].get(_hashable(r.params.get(k)), math.inf) for k in keys)
-        )
+        order = {
+            key: {repr(value): i for i, value in enumerate(ParameterSpec.from_dict(key, stored).grid_values())}
+            for key, stored in spec["search_space"].items()
+        }
+        rows.sort(key=lambda r: tuple(order[k].get(repr(r.params.get(k)), math.inf) for k in keys))
     try:
         best = study.best_trial.number
     except ValueError:
@@ -193,25 +195,6 @@ def _param_keys(trials: Sequence[FrozenTrial]) -> list[str]:
     for trial in trials:
         keys += [k for k in trial.params if k not in keys]
     return keys
-
-
-def _hashable(value: Any) -> Any:
-    return repr(value)
-
-
-def _grid_order(search_space: Mapping[str, Mapping[str, Any]]) -> dict[str, dict[Any, int]]:
-    order = {}
-    for key, distribution in search_space.items():
-        if distribution.get("type") == "categorical":
-            values = distribution["choices"]
-        else:
-            values = range(
-                int(distribution["low"]),
-                int(distribution["high"]) + 1,
-                int(distribution.get("step", 1)),
-            )
-        order[key] = {_hashable(v): i for i, v in enumerate(values)}
-    return order
 
 
 def _row(

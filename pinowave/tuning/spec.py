@@ -116,6 +116,14 @@ class ParameterSpec:
         text = "null" if value is None else str(value).lower() if isinstance(value, bool) else str(value)
         return f"--{self.key}={text}"
 
+    @classmethod
+    def from_dict(cls, key: str, stored: Mapping[str, Any]) -> ParameterSpec:
+        """Read back :meth:`to_dict` (a study's stored description)."""
+        if stored["type"] == "categorical":
+            return cls(key, "categorical", choices=tuple(stored["choices"]))
+        bounds = {"low": stored["low"], "high": stored["high"], "step": stored.get("step")}
+        return cls(key, stored["type"], **bounds, log=stored.get("log", False))
+
     def to_dict(self) -> dict[str, Any]:
         """As a study file writes it (stored with the study: keep the form stable)."""
         if self.kind == "categorical":

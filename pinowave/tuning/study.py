@@ -31,7 +31,7 @@ from optuna.exceptions import DuplicatedStudyError, UpdateFinishedTrialError
 from optuna.trial import FrozenTrial, TrialState
 
 from pinowave.tuning.errors import StorageError, StudyFileError
-from pinowave.tuning.liveness import FAILURE_KIND_ATTR, RETRY_HISTORY_ATTR, RETRY_OF_ATTR
+from pinowave.tuning.liveness import FAILURE_KIND_ATTR, RETRY_OF_ATTR, enqueue_rerun
 from pinowave.tuning.optuna_internals import trial_id
 from pinowave.tuning.spec import PRUNERS, SAMPLERS, StudySpec
 
@@ -272,16 +272,8 @@ def retry_failed_trials(study: optuna.Study, storage: optuna.storages.BaseStorag
     Returns:
         The numbers of the failed trials that were queued again.
     """
-    requeued = []
-    for trial in final_trials(storage.get_all_trials(study_id(study, storage))):
-        params = {**trial.system_attrs.get("fixed_params", {}), **trial.params}
-        if trial.state == TrialState.FAIL and params:
-            history = [*trial.user_attrs.get(RETRY_HISTORY_ATTR, []), trial.number]
-            study.enqueue_trial(
-                params, user_attrs={RETRY_OF_ATTR: trial.number, RETRY_HISTORY_ATTR: history}
-            )
-            requeued.append(trial.number)
-    return requeued
+    trials = final_trials(storage.get_all_trials(study_id(study, storage)))
+    return [t.number for t in trials if t.state == TrialState.FAIL and enqueue_rerun(study, t)]
 
 
 def stored_spec(study: optuna.Study) -> Mapping[str, Any]:

@@ -34,7 +34,7 @@ from pinowave.tuning.objective import (
     check_finite,
 )
 from pinowave.tuning.report import EPOCHS, N_WEIGHTS
-from pinowave.tuning.spec import ParamValue, StudySpec, check_config_keys, flatten_keys
+from pinowave.tuning.spec import StudySpec, check_config_keys, flatten_keys
 from pinowave.workflows.fit import PinowaveCLI, one_line
 
 # objective.metric -> (what Lightning logs per validation epoch, FitResult metric at the best epoch)
@@ -92,7 +92,8 @@ def check_training_config(spec: StudySpec) -> TrainingSettings:
     resolved = cli.resolved_config()
     check_config_keys(spec, flatten_keys(resolved), str(spec.base_config))
     for parameter in spec.search_space:
-        for value in _probe_values(parameter.kind, parameter):
+        # every choice, or the two ends of a range
+        for value in parameter.choices or (parameter.low, parameter.high):
             try:
                 cli.parser.parse_args([*base, parameter.override(value)])
             except ArgumentError as error:
@@ -107,14 +108,6 @@ def check_training_config(spec: StudySpec) -> TrainingSettings:
         tracking_uri=resolve_tracking_uri(mlflow.get("tracking_uri")) if enabled else None,
         experiment_name=mlflow.get("experiment_name") or "pinowave",
     )
-
-
-def _probe_values(kind: str, parameter: Any) -> tuple[ParamValue, ...]:
-    if kind == "categorical":
-        return parameter.choices
-    if kind == "int":
-        return (int(parameter.low), int(parameter.high))
-    return (parameter.low, parameter.high)
 
 
 class DivergenceGuard(Callback):

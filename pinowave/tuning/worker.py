@@ -107,9 +107,9 @@ def run_worker(
         if reaped:
             log.warning("trials %s had lost their worker; queued again", reaped)
             if after_trial is not None:  # their MLflow runs, left RUNNING by the dead worker, become FAILED
-                study_id = storage.get_study_id_from_name(study.study_name)
+                by_number = {t.number: t for t in study.get_trials(deepcopy=False)}
                 for number in reaped:
-                    after_trial(study, storage.get_trial(storage.get_trial_id_from_study_id_trial_number(study_id, number)), None)
+                    after_trial(study, by_number[number], None)
         trial = claim_next_trial(study, storage, spec)
         if trial is None:
             if study_progress(study, storage, spec).running == 0:
@@ -215,17 +215,48 @@ def _current_handlers() -> dict[int, Any]:
     return {signum: signal.getsignal(signum) for signum in _STOP_SIGNALS}
 
 
+def _restore(handlers: dict[int, Any]) -> None:
+    for signum, handler in handlers.items():
+        signal.signal(signum, handler if handler is not None else signal.SIG_DFL)
+
+
+def _ignore_stop_signals() -> None:
+    for stop_signal in _STOP_SIGNALS:
+        signal.signal(stop_signal, signal.SIG_IGN)
+
+
 @contextmanager
 def _signals_ignored(restore: dict[int, Any]) -> Iterator[None]:
     """Ignore Ctrl-C and SIGTERM inside, then put back ``restore`` (main thread only)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    for signum in _STOP_SIGNALS:
-        signal.signal(signum, signal.SIG_IGN)
+    _ignore_stop_signals()
     try:
         yield
     finally:
-        for signum, handler in restore.items():
-            signal.signal(signum, handler if handler is not None else signal.SIG_DFL)
+        _restore(restore)
 
+
+@contextmanager
+def interrupt_on_sigterm() -> Iterator[None]:
+    """SIGTERM (``kill``, ``docker stop``) acts like Ctrl-C, once, inside.
+
+    On exit both handlers are restored (Lightning leaves SIGINT ignored after a Ctrl-C during
+    ``fit``, which must not outlive a sweep called from Python). Signal handlers belong to the
+    main thread; in another (a sweep started from a thread) SIGTERM keeps its default.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum: int, frame: object) -> None:
+        _ignore_stop_signals()  # a second signal must not cut short the clean-up of the first
+        raise KeyboardInterrupt
+
+    previous = _current_handlers()
+    signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        _restore(previous)
