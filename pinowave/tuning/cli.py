@@ -142,7 +142,6 @@ def sweep_worker(
 
 def open_session(args: SweepOptions) -> Session:
     """Check the study file, open its storage and create or join the study."""
-    from pinowave.tracking.settings import resolve_tracking_uri
     from pinowave.tuning.training import check_training_config
 
     spec = load_study_spec(
@@ -153,9 +152,7 @@ def open_session(args: SweepOptions) -> Session:
         study_name=args.study_name,
     )
     settings = check_training_config(spec)
-    storage_url = spec.storage or default_storage(
-        settings.tracking_uri or resolve_tracking_uri(None)
-    )
+    storage_url = _storage_url(spec.storage, settings.tracking_uri)
     if not is_database_url(storage_url):
         # Workers and the tags of the MLflow parent run must find it from any folder.
         storage_url = str(Path(storage_url).resolve())
@@ -384,20 +381,22 @@ def report_main(argv: Sequence[str] | None = None) -> int:
     return run_command(sweep_report, argv, prog="pinowave sweep-report", positional=True)
 
 
-def _open_reported_study(name_or_file: str, storage: str | None) -> tuple[optuna.Study, str]:
+def _storage_url(storage: str | None, tracking_uri: str | None) -> str:
+    """The storage given, else the default journal beside the (configured or default) MLflow store."""
     from pinowave.tracking.settings import resolve_tracking_uri
 
+    return storage or default_storage(tracking_uri or resolve_tracking_uri(None))
+
+
+def _open_reported_study(name_or_file: str, storage: str | None) -> tuple[optuna.Study, str]:
     path = study_file(name_or_file)
     if path.suffix in {".yaml", ".yml"} or path.is_file():
         from pinowave.tuning.training import check_training_config
 
         spec = load_study_spec(path, storage=storage)
-        settings = check_training_config(spec)
-        url = spec.storage or default_storage(settings.tracking_uri or resolve_tracking_uri(None))
-        name = spec.study_name
+        url, name = _storage_url(spec.storage, check_training_config(spec).tracking_uri), spec.study_name
     else:
-        url = storage or default_storage(resolve_tracking_uri(None))
-        name = name_or_file
+        url, name = _storage_url(storage, None), name_or_file
     if not is_database_url(url) and not Path(url).is_file():
         raise StorageError(f"storage {url}: no such journal file (pass --storage)")
     return load_existing_study(name, open_storage(url), redact(url)), url
