@@ -8,7 +8,7 @@ import pytest
 import yaml
 
 from pinowave.tuning.errors import StudyFileError
-from pinowave.tuning.spec import check_config_keys, flatten_keys, load_study_spec
+from pinowave.tuning.spec import ParameterSpec, check_config_keys, flatten_keys, load_study_spec
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -48,6 +48,15 @@ def test_paper_grid_is_36_points_in_paper_order(tmp_path):
         "--model.modes=64",
         "--model.width=16",
     ]
+
+
+def test_a_stored_search_space_reads_back_as_it_was(tmp_path):
+    # the report orders a grid study's rows by the search space stored with the study
+    spec = load_study_spec(write_study(tmp_path, GRID))
+    for parameter in spec.search_space:
+        assert ParameterSpec.from_dict(parameter.key, parameter.to_dict()) == parameter
+    ranged = ParameterSpec("model.lr", "float", low=1e-4, high=1e-2, log=True)
+    assert ParameterSpec.from_dict("model.lr", ranged.to_dict()) == ranged
 
 
 def test_cli_values_override_the_file(tmp_path):
