@@ -15,6 +15,7 @@ import pinowave
 LAYERS = [
     "errors",
     "configs",
+    "optuna_internals",
     "commands",
     "physics",
     "metrics",

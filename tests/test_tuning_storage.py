@@ -85,7 +85,7 @@ def test_unreachable_and_unusable_storages_fail_with_one_line(tmp_path):
 
 
 def test_the_private_trial_id_is_the_one_the_storage_knows(tmp_path):
-    from pinowave.tuning.optuna_internals import trial_id
+    from pinowave.optuna_internals import trial_id
 
     storage = open_storage(str(tmp_path / "ids.log"))
     study = optuna.create_study(study_name="ids", storage=storage)
@@ -101,7 +101,7 @@ def test_the_private_trial_id_is_the_one_the_storage_knows(tmp_path):
 def test_distribution_contains_follows_range_step_and_choices():
     from optuna.distributions import CategoricalDistribution, FloatDistribution, IntDistribution
 
-    from pinowave.tuning.optuna_internals import distribution_contains
+    from pinowave.optuna_internals import distribution_contains
 
     width = IntDistribution(16, 64, step=16)
     assert distribution_contains(width, 32) and not distribution_contains(width, 40)
@@ -110,3 +110,24 @@ def test_distribution_contains_follows_range_step_and_choices():
     assert distribution_contains(rate, 1e-3) and not distribution_contains(rate, 0.1)
     layers = CategoricalDistribution([2, 3, "deep"])
     assert distribution_contains(layers, "deep") and not distribution_contains(layers, 4)
+
+
+def test_enqueued_parameters_are_a_trials_parameters_before_it_suggests_them(tmp_path):
+    from pinowave.optuna_internals import trial_parameters
+
+    study = optuna.create_study(storage=open_storage(str(tmp_path / "queue.log")))
+    study.enqueue_trial({"model.layers": 3})
+    (waiting,) = study.get_trials(deepcopy=False)
+    assert waiting.params == {} and trial_parameters(waiting) == {"model.layers": 3}
+    trial = study.ask()
+    assert trial.suggest_int("model.layers", 1, 4) == 3
+    study.tell(trial, 1.0)
+    assert trial_parameters(study.trials[0]) == {"model.layers": 3}
+
+
+def test_the_database_behind_a_cached_rdb_storage_is_found(tmp_path):
+    from pinowave.optuna_internals import database_url
+
+    url = f"sqlite:///{tmp_path / 'optuna.db'}"
+    assert database_url(open_storage(url)) == url  # the storage SQLite's claim lock sits beside
+    assert database_url(open_storage(str(tmp_path / "journal.log"))) is None

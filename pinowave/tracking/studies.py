@@ -33,6 +33,7 @@ from mlflow.tracking import MlflowClient
 from optuna.trial import FrozenTrial, TrialState
 
 from pinowave.errors import PinowaveError, first_line
+from pinowave.optuna_internals import trial_parameters
 from pinowave.tracking.logger import flatten_config
 from pinowave.tracking.models import MODEL_ARTIFACT_PATH
 from pinowave.tracking.settings import create_experiment
@@ -240,7 +241,7 @@ class StudyRuns:
             run_name=trial_run_name(study_name, trial.number),
             tags={"mlflow.parentRunId": parent_run_id, **trial_tags(study_name, trial.number)},
         )
-        params = {**trial.system_attrs.get("fixed_params", {}), **trial.params}
+        params = trial_parameters(trial)
         if trial.user_attrs.get(N_WEIGHTS) is not None:
             params["n_weights"] = int(trial.user_attrs[N_WEIGHTS])
         self._log_batch(run.info.run_id, params=[Param(k, str(v)) for k, v in params.items()])

@@ -32,8 +32,8 @@ import optuna
 from optuna.exceptions import UpdateFinishedTrialError
 from optuna.trial import FrozenTrial, TrialState
 
+from pinowave.optuna_internals import trial_id, trial_parameters
 from pinowave.tracking.studies import FAILURE_KIND_ATTR, FAILURE_REASON_ATTR
-from pinowave.tuning.optuna_internals import trial_id
 from pinowave.tuning.spec import ResilienceSpec
 
 WORKER_ATTR = "worker"  # user attr: the WorkerIdentity of the process running the trial
@@ -231,7 +231,7 @@ def enqueue_rerun(study: optuna.Study, trial: FrozenTrial) -> bool:
         budget simply lets a fresh trial take its place).
     """
     # Enqueued parameters count even if the worker died before it suggested them.
-    params = {**trial.system_attrs.get("fixed_params", {}), **trial.params}
+    params = trial_parameters(trial)
     if not params:
         return False
     history = [*trial.user_attrs.get(RETRY_HISTORY_ATTR, []), trial.number]

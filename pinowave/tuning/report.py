@@ -28,6 +28,7 @@ from typing import Any
 import optuna
 from optuna.trial import FrozenTrial, TrialState
 
+from pinowave.optuna_internals import trial_parameters
 from pinowave.tracking.studies import FAILURE_KIND_ATTR, FAILURE_REASON_ATTR, N_WEIGHTS
 from pinowave.tuning.errors import TuningError
 from pinowave.tuning.spec import ParameterSpec
@@ -204,7 +205,7 @@ def _row(
     paper_case: str | None,
     paper: Mapping[tuple[str, int, int, int], PaperRow],
 ) -> ReportRow:
-    params = {**trial.system_attrs.get("fixed_params", {}), **trial.params}
+    params = trial_parameters(trial)
     results = {name: trial.user_attrs.get(name) for name in RESULT_ATTRS}
     results.update({name: trial.user_attrs[name] for name in TEST_METRICS if trial.user_attrs.get(name) is not None})
     kind, reason = "", ""

@@ -40,8 +40,8 @@ from typing import Annotated, Any, NoReturn
 import optuna
 
 from pinowave.configs import FINITE, POSITIVE, Constraint, at_least, build_section, one_of, read_yaml_file
+from pinowave.optuna_internals import distribution_contains
 from pinowave.tuning.errors import StudyFileError
-from pinowave.tuning.optuna_internals import distribution_contains
 
 ParamValue = None | bool | int | float | str
 

@@ -30,9 +30,9 @@ import optuna
 from optuna.exceptions import DuplicatedStudyError, UpdateFinishedTrialError
 from optuna.trial import FrozenTrial, TrialState
 
+from pinowave.optuna_internals import database_url, trial_id, trial_parameters
 from pinowave.tuning.errors import StorageError, StudyFileError
 from pinowave.tuning.liveness import FAILURE_KIND_ATTR, RETRY_OF_ATTR, enqueue_rerun
-from pinowave.tuning.optuna_internals import trial_id
 from pinowave.tuning.spec import PRUNERS, SAMPLERS, StudySpec
 
 SPEC_ATTR = "pinowave_spec"  # study user attr: StudySpec.to_dict() of the creating study file
@@ -158,9 +158,7 @@ def superseded_numbers(trials: list[FrozenTrial]) -> set[int]:
     again by ``--retry_failed``)."""
     numbers = {t.user_attrs[RETRY_OF_ATTR] for t in trials if RETRY_OF_ATTR in t.user_attrs}
     for trial in trials:
-        if trial.user_attrs.get(FAILURE_KIND_ATTR) == "interrupted" and not (
-            trial.params or trial.system_attrs.get("fixed_params")
-        ):
+        if trial.user_attrs.get(FAILURE_KIND_ATTR) == "interrupted" and not trial_parameters(trial):
             numbers.add(trial.number)  # cut off before it had parameters: nothing to show
     return numbers
 
@@ -205,8 +203,7 @@ def claim_next_trial(
 
 def _sqlite_database(storage: optuna.storages.BaseStorage) -> str | None:
     """The database file of an SQLite-backed RDB storage (possibly cached), else ``None``."""
-    backend = getattr(storage, "_backend", storage)
-    url = getattr(backend, "url", None)
+    url = database_url(storage)
     if isinstance(url, str) and url.startswith("sqlite:///") and len(url) > len("sqlite:///"):
         return url[len("sqlite:///") :]
     return None

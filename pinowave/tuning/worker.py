@@ -31,6 +31,7 @@ from optuna.exceptions import UpdateFinishedTrialError
 from optuna.trial import TrialState
 
 from pinowave.errors import first_line
+from pinowave.optuna_internals import trial_id
 from pinowave.tuning.liveness import (
     FAILURE_KIND_ATTR,
     FAILURE_REASON_ATTR,
@@ -47,7 +48,6 @@ from pinowave.tuning.objective import (
     TrialFailure,
     TrialResult,
 )
-from pinowave.tuning.optuna_internals import trial_id
 from pinowave.tuning.spec import StudySpec
 from pinowave.tuning.study import claim_next_trial, study_progress
 
