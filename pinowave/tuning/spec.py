@@ -306,7 +306,7 @@ def load_study_spec(
         fail(f"expected a mapping of study settings, got {'nothing' if raw is None else type(raw).__name__}")
     if "path" in raw:
         fail("unknown key 'path' (the study file's own path is not a setting)")
-    raw = {**raw, **{k: v for k, v in (("study_name", study_name), ("storage", storage)) if v is not None}}
+    raw = {**raw, **{k: v for k, v in (("study_name", study_name), ("storage", storage)) if v}}
     given = {k: v for k, v in (("n_trials", n_trials), ("timeout", timeout)) if v is not None}
     if given and isinstance(raw.get("budget") or {}, Mapping):
         raw["budget"] = {**(raw.get("budget") or {}), **given}
