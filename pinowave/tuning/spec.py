@@ -337,8 +337,8 @@ def load_study_spec(
             fail("search_space must map at least one config key to its values")
         return tuple(_parameter(name, item, where) for name, item in value.items())
 
-    def options(registry: Mapping[str, type], name_key: str, default: str) -> Any:
-        def parse(value: Any, section: str) -> tuple[str, dict[str, Any]]:
+    def options(registry: Mapping[str, type], name_key: str, default: str) -> Callable[[Any, str], Any]:
+        def parse(value: Any, section: str) -> SamplerSpec | PruningSpec:
             if not isinstance(value, dict | None):
                 fail(f"{section} must be a mapping, got {type(value).__name__}")
             settings = dict(value or {})
