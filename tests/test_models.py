@@ -74,12 +74,12 @@ def naive_spectral_conv(latent: torch.Tensor, conv: SpectralConv2d) -> torch.Ten
     0 and the Nyquist one stand for themselves and their conjugate, hence weight 2.
     """
     _, _, nx, nt = latent.shape
-    modes = conv.modes
+    modes, time_modes = conv.modes, conv.time_modes
     dtype = torch.complex128
     kx = torch.cat([torch.arange(modes), torch.arange(nx - modes, nx)]).to(
         torch.float64
     )
-    kt = torch.arange(modes, dtype=torch.float64)
+    kt = torch.arange(time_modes, dtype=torch.float64)
     n = torch.arange(nx, dtype=torch.float64)
     j = torch.arange(nt, dtype=torch.float64)
     forward_x = torch.exp(-2j * math.pi * torch.outer(kx, n) / nx).to(dtype)
@@ -96,9 +96,9 @@ def naive_spectral_conv(latent: torch.Tensor, conv: SpectralConv2d) -> torch.Ten
         ],
         dim=2,
     )
-    multiplicity = torch.full((modes,), 2.0, dtype=torch.float64)
+    multiplicity = torch.full((time_modes,), 2.0, dtype=torch.float64)
     multiplicity[0] = 1.0
-    if nt % 2 == 0 and modes == nt // 2 + 1:
+    if nt % 2 == 0 and time_modes == nt // 2 + 1:
         multiplicity[-1] = 1.0
     inverse_x = torch.exp(2j * math.pi * torch.outer(n, kx) / nx).to(dtype)
     inverse_t = (torch.exp(2j * math.pi * torch.outer(j, kt) / nt) * multiplicity).to(
@@ -186,6 +186,19 @@ def test_forward_matches_reference_implementation(case, nx, nt, padding, time_pa
         rtol=1e-10,
         atol=1e-12,
     )
+
+
+def test_time_modes_default_to_modes_and_must_fit_the_padded_time_axis():
+    # the paper's layout: modes per axis, so the weight counts of Tables A1/A2 stay as they are
+    same = small_pino("buoy", 16, 12, modes=4, padding=3)
+    assert same.time_modes is None and same.fourier_layers[0].spectral.time_modes == 4
+    along_dispersion = small_pino("buoy", 16, 12, modes=6, padding=4, time_modes=2)
+    assert along_dispersion.fourier_layers[0].spectral.weight_kx_nonnegative.shape[:2] == (6, 2)
+    assert along_dispersion(torch.randn(2, 3, 12)).shape == (2, 16, 12)
+    with pytest.raises(PINOError, match=r"time_modes=9 does not fit t: needs time_modes <= \(nt \+ time_padding\)//2 \+ 1 = 8"):
+        small_pino("buoy", 16, 12, modes=4, padding=3, time_modes=9)
+    with pytest.raises(PINOError, match="time_modes"):
+        small_pino("buoy", 16, 12, time_modes=0)
 
 
 def test_time_padding_bounds_the_time_modes():
@@ -307,17 +320,20 @@ def test_truncated_rfft_value_and_gradient(length, n_modes):
 
 
 @pytest.mark.parametrize(
-    ("nx", "nt", "modes"),
+    ("nx", "nt", "modes", "time_modes"),
     [
-        (12, 10, 3),
-        (11, 9, 4),
-        (8, 10, 4),  # 2*modes == nx: all x-modes kept
-        (10, 8, 5),  # modes == nt//2 + 1: the t Nyquist frequency kept
-        (9, 7, 4),  # odd: modes == nt//2 + 1 without a Nyquist frequency
+        (12, 10, 3, None),
+        (11, 9, 4, None),
+        (8, 10, 4, None),  # 2*modes == nx: all x-modes kept
+        (10, 8, 5, None),  # modes == nt//2 + 1: the t Nyquist frequency kept
+        (9, 7, 4, None),  # odd: modes == nt//2 + 1 without a Nyquist frequency
+        (12, 10, 5, 2),  # more x-modes than t-modes (waves: along their dispersion relation)
+        (12, 10, 2, 6),  # fewer, up to the t Nyquist frequency
     ],
 )
-def test_spectral_conv_matches_naive_dft(nx, nt, modes):
-    conv = SpectralConv2d(width=3, modes=modes, dtype=torch.float64)
+def test_spectral_conv_matches_naive_dft(nx, nt, modes, time_modes):
+    conv = SpectralConv2d(width=3, modes=modes, time_modes=time_modes, dtype=torch.float64)
+    assert conv.weight_kx_negative.shape == (modes, time_modes or modes, 3, 3, 2)
     # symmetric weights would hide a wrong pairing of modes and weights
     nn.init.normal_(conv.weight_kx_nonnegative)
     nn.init.normal_(conv.weight_kx_negative)

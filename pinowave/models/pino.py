@@ -83,12 +83,19 @@ class PINO(nn.Module):
         Number of Fourier layers ``n_F``.
     modes : int
         Fourier modes ``n_m`` kept per layer: x-modes ``[:modes]`` and ``[-modes:]``, t-modes
-        ``[:modes]``. Needs ``2 * modes <= nx + padding`` and ``modes <= (nt + time_padding)//2 + 1``.
+        ``[:modes]`` (or ``[:time_modes]``). Needs ``2 * modes <= nx + padding`` and
+        ``modes <= (nt + time_padding)//2 + 1`` (``time_modes``, where given).
     width : int
         Number of latent channels ``n_w``.
     padding : int
         Zeros appended at the end of the x axis before the Fourier layers (paper: 12, so that
         500 -> 512), and of the t axis unless ``time_padding`` is given; removed before ``Q``.
+    time_modes : int or None
+        t frequencies kept per layer; ``None`` (the paper): ``modes``. On the paper grid at
+        dt = 0.4 s, 64 x-modes end at 0.20 rad/m (3.2 k_p at Lp = 100 m) while 64 t-modes reach
+        3.9 rad/s, the frequency of 1.6 rad/m waves: 128 x-modes with 32 t-modes keep the
+        waves up to 0.40 rad/m and 1.96 rad/s, both ends of one dispersion relation, with the
+        same weights (benchmarks/mode_floor.py).
     time_padding : int or None
         Zeros appended at the end of the t axis; ``None`` (the paper): ``padding``. A separate
         value lets each padded axis be a fast FFT length: a 250-point time axis padded by 12
@@ -150,6 +157,7 @@ class PINO(nn.Module):
         width: int = 32,
         padding: int = 12,
         *,
+        time_modes: int | None = None,
         time_padding: int | None = None,
         input_normalization: Literal["none", "standardize"] = "none",
         outputs: int = 1,
@@ -167,13 +175,14 @@ class PINO(nn.Module):
         self.nt = require_int("PINO", "nt", nt, minimum=1)
         self.layers = require_int("PINO", "layers", layers, minimum=1)
         self.modes = require_int("PINO", "modes", modes, minimum=1)
+        self.time_modes = None if time_modes is None else require_int("PINO", "time_modes", time_modes, minimum=1)
         self.width = require_int("PINO", "width", width, minimum=1)
         self.padding = require_int("PINO", "padding", padding, minimum=0)
         self.time_padding = (
             self.padding if time_padding is None else require_int("PINO", "time_padding", time_padding, minimum=0)
         )
         check_modes_fit(
-            self.modes, self.nx + self.padding, self.nt + self.time_padding,
+            self.modes, self.nx + self.padding, self.nt + self.time_padding, time_modes=self.time_modes,
             who="PINO ", x_axis="nx + padding", t_axis="(nt + time_padding)",
         )
         if input_normalization not in INPUT_NORMALIZATIONS:
@@ -195,7 +204,7 @@ class PINO(nn.Module):
         self.lift_sensors = nn.Linear(self.n_sensors, lifted_length, **factory)
         self.lift_channels = nn.Linear(1, self.width, **factory)
         self.fourier_layers = nn.ModuleList(
-            FourierLayer(self.width, self.modes, **factory) for _ in range(self.layers)
+            FourierLayer(self.width, self.modes, time_modes=self.time_modes, **factory) for _ in range(self.layers)
         )
         widths = (self.width, *PROJECTION_WIDTHS, self.outputs)
         self.project = nn.Sequential(
@@ -331,7 +340,8 @@ class PINO(nn.Module):
     def extra_repr(self) -> str:
         return (
             f"case={self.case!r}, n_sensors={self.n_sensors}, nx={self.nx}, nt={self.nt}, "
-            f"layers={self.layers}, modes={self.modes}, width={self.width}, padding={self.padding}, "
+            f"layers={self.layers}, modes={self.modes}, time_modes={self.time_modes}, width={self.width}, "
+            f"padding={self.padding}, "
             f"time_padding={self.time_padding}, "
             f"input_normalization={self.input_normalization!r}, outputs={self.outputs}"
         )

@@ -23,18 +23,27 @@ __all__ = ["FourierLayer", "SpectralConv2d", "check_modes_fit", "truncated_rfft"
 
 
 def check_modes_fit(
-    modes: int, nx: int, nt: int, *, who: str = "", x_axis: str = "nx", t_axis: str = "nt"
+    modes: int,
+    nx: int,
+    nt: int,
+    *,
+    time_modes: int | None = None,
+    who: str = "",
+    x_axis: str = "nx",
+    t_axis: str = "nt",
 ) -> None:
-    """Raise ``PINOError`` unless a ``nx`` x ``nt`` (padded) grid holds ``modes`` per axis.
+    """Raise ``PINOError`` unless a ``nx`` x ``nt`` (padded) grid holds the kept modes.
 
     The x axis holds ``2 * modes`` distinct wavenumbers only if ``2 * modes <= nx``; the
-    ``rfft`` along t has ``nt // 2 + 1`` frequencies. ``who`` prefixes the message, and
-    ``x_axis``, ``t_axis`` say how the caller's sizes make up ``nx`` and ``nt``.
+    ``rfft`` along t has ``nt // 2 + 1`` frequencies for the ``time_modes`` (None: ``modes``).
+    ``who`` prefixes the message, and ``x_axis``, ``t_axis`` say how the caller's sizes make up
+    ``nx`` and ``nt``.
     """
     if 2 * modes > nx:
         raise PINOError(f"{who}modes={modes} does not fit x: needs 2*modes={2 * modes} <= {x_axis} = {nx}")
-    if modes > nt // 2 + 1:
-        raise PINOError(f"{who}modes={modes} does not fit t: needs modes <= {t_axis}//2 + 1 = {nt // 2 + 1}")
+    name, kept = ("modes", modes) if time_modes is None else ("time_modes", time_modes)
+    if kept > nt // 2 + 1:
+        raise PINOError(f"{who}{name}={kept} does not fit t: needs {name} <= {t_axis}//2 + 1 = {nt // 2 + 1}")
 
 
 class _TruncatedRFFT(torch.autograd.Function):
@@ -136,14 +145,18 @@ class SpectralConv2d(nn.Module):
     width : int
         Number of channels ``n_w`` of the latent field (input and output).
     modes : int
-        Number of modes ``n_m`` kept per side in x and along t.
+        Number of modes ``n_m`` kept per side in x (and along t, unless ``time_modes``).
+    time_modes : int, optional
+        Number of t frequencies kept; None (the paper): ``modes``. Waves tie the two axes by
+        their dispersion relation, so the frequencies that matter can end long before the
+        wavenumbers do (docs/ablation.md, "Fourier modes along the dispersion relation").
     device, dtype
         Factory arguments of the (real) parameters, as for ``torch.nn.Linear``.
 
     Attributes
     ----------
     weight_kx_nonnegative, weight_kx_negative : torch.nn.Parameter
-        Real tensors ``(modes, modes, width, width, 2)``: real and imaginary parts of the
+        Real tensors ``(modes, time_modes, width, width, 2)``: real and imaginary parts of the
         complex weights for the x-modes ``[:modes]`` and ``[-modes:]``. Entry
         ``[kx, kt, i, o]`` is the authors' ``weights[i, o, kx, kt]``: stored mode-major so the
         contraction is a batched matrix product that never copies the weights, and as real
@@ -157,13 +170,17 @@ class SpectralConv2d(nn.Module):
         width: int,
         modes: int,
         *,
+        time_modes: int | None = None,
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
     ) -> None:
         super().__init__()
         self.width = require_int("SpectralConv2d", "width", width, minimum=1)
         self.modes = require_int("SpectralConv2d", "modes", modes, minimum=1)
-        shape = (self.modes, self.modes, self.width, self.width, 2)
+        self.time_modes = self.modes if time_modes is None else require_int(
+            "SpectralConv2d", "time_modes", time_modes, minimum=1
+        )
+        shape = (self.modes, self.time_modes, self.width, self.width, 2)
         factory = {"device": device, "dtype": dtype}
         self.weight_kx_nonnegative = nn.Parameter(torch.empty(shape, **factory))
         self.weight_kx_negative = nn.Parameter(torch.empty(shape, **factory))
@@ -176,7 +193,8 @@ class SpectralConv2d(nn.Module):
 
     def check_grid(self, nx: int, nt: int) -> None:
         """Raise ``PINOError`` unless a ``nx`` x ``nt`` grid holds the kept modes (:func:`check_modes_fit`)."""
-        check_modes_fit(self.modes, nx, nt)
+        separate = None if self.time_modes == self.modes else self.time_modes  # names it in the message
+        check_modes_fit(self.modes, nx, nt, time_modes=separate)
 
     def forward(
         self, latent: torch.Tensor, bias: torch.Tensor | None = None
@@ -187,7 +205,7 @@ class SpectralConv2d(nn.Module):
         ----------
         latent : torch.Tensor
             Real field ``(batch, width, nx, nt)`` with ``2 * modes <= nx`` and
-            ``modes <= nt // 2 + 1``.
+            ``time_modes <= nt // 2 + 1``.
         bias : torch.Tensor, optional
             ``(width,)`` constant added to every point of the output channels. It is added to
             the zero mode before the inverse transform, where it costs ``batch * width`` additions
@@ -201,15 +219,15 @@ class SpectralConv2d(nn.Module):
         batch, width, nx, nt = latent.shape
         self.check_grid(nx, nt)
         modes = self.modes
-        # t first: the rfft halves the data, the truncation keeps modes of nt//2+1 columns,
-        # and the x transform then runs on those columns only
-        spectrum = torch.fft.fft(truncated_rfft(latent, modes), dim=-2)
+        # t first: the rfft halves the data, the truncation keeps time_modes of nt//2+1
+        # columns, and the x transform then runs on those columns only
+        spectrum = torch.fft.fft(truncated_rfft(latent, self.time_modes), dim=-2)
         mixed_nonnegative = _mix_modes(spectrum[..., :modes, :], self.weight_kx_nonnegative)
         mixed_negative = _mix_modes(spectrum[..., nx - modes :, :], self.weight_kx_negative)
         blocks = [mixed_nonnegative, mixed_negative]
         if 2 * modes < nx:
             blocks.insert(
-                1, mixed_nonnegative.new_zeros(batch, width, nx - 2 * modes, modes)
+                1, mixed_nonnegative.new_zeros(batch, width, nx - 2 * modes, self.time_modes)
             )
         spectrum = torch.cat(blocks, dim=-2)
         if bias is not None:
@@ -225,8 +243,8 @@ class FourierLayer(nn.Module):
     ----------
     width : int
         Number of channels ``n_w`` of the latent field.
-    modes : int
-        Number of Fourier modes ``n_m`` kept by the spectral path, see ``SpectralConv2d``.
+    modes, time_modes : int
+        Fourier modes kept by the spectral path, see ``SpectralConv2d``.
     device, dtype
         Factory arguments of the parameters.
 
@@ -246,12 +264,13 @@ class FourierLayer(nn.Module):
         width: int,
         modes: int,
         *,
+        time_modes: int | None = None,
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
     ) -> None:
         super().__init__()
         factory = {"device": device, "dtype": dtype}
-        self.spectral = SpectralConv2d(width, modes, **factory)
+        self.spectral = SpectralConv2d(width, modes, time_modes=time_modes, **factory)
         self.pointwise_weight = nn.Parameter(torch.empty(width, width, **factory))
         self.pointwise_bias = nn.Parameter(torch.empty(width, **factory))
         self._reset_pointwise()  # the spectral weights were drawn by SpectralConv2d
