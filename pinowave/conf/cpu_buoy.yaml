@@ -17,7 +17,8 @@ trainer:
   devices: 1
 model:
   layers: 2
-  modes: 64            # of 512 x 262 padded points: up to 0.2 rad/m and 3.8 rad/s (1.5 omega_p at Lp = 100 m)
+  modes: 128           # x wavenumbers of the 512 padded points: up to 0.40 rad/m (6.4 k_p at Lp = 100 m)
+  time_modes: 32       # t frequencies of the 256: up to 1.96 rad/s, the frequency of 0.39 rad/m waves; same weights as 64 x 64, test SSP(eta) 0.1419 against 0.1474 (docs/ablation.md)
   width: 12
   padding: 12          # 500 -> 512 points along x in the Fourier layers
   time_padding: 6      # 250 -> 256 along t, a fast FFT length (262 = 2 x 131 is not): steps 0.82x
