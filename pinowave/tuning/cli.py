@@ -207,8 +207,8 @@ def _sweep(args: SweepOptions, workers: int, retry_failed: bool, register_as: st
         where = redact(session.storage_url)
         log.info("study %s in %s: %s", session.spec.study_name, where, progress.describe())
         if progress.complete and progress.waiting == 0:
-            _register_best(session, register_as)
-            print_report(build_report(session.study))
+            # A run killed after its last trial but before it closed the parent run: close it now.
+            _finish(session, register_as)
             return 0
         if session.runs is not None and session.parent_run_id:
             try:
