@@ -3,8 +3,8 @@
 ``pinowave sweep --config sweeps/buoy_paper.yaml [--workers N] [--n_trials K] [--timeout S]
 [--storage URL] [--study_name NAME] [--retry_failed] [--register_as NAME]`` checks the study
 file, creates or joins the study and runs trials until the study is done: in this process
-(one worker) or in ``N`` worker processes (``python -m pinowave.tuning.cli``, same options). Rerunning the same command
-resumes an interrupted study; the same command in another shell or on another machine (with a
+(one worker) or in ``N`` worker processes (``python -m pinowave.tuning.cli``, same options).
+Rerunning the same command resumes an interrupted study; the same command in another shell or on another machine (with a
 shared ``--storage`` and MLflow tracking URI) adds workers to it.
 
 ``pinowave sweep-report STUDY_OR_STUDY_FILE [--storage URL] [--out DIR] [--paper_table CSV]
@@ -226,6 +226,7 @@ def _sweep(args: SweepOptions, workers: int, retry_failed: bool, register_as: st
 def _work(session: Session) -> int:
     """Run trials in this process until the study is done; returns the exit status."""
     from pinowave.tuning.training import train_trial
+
     def record(study: optuna.Study, trial: optuna.trial.FrozenTrial, _result: object) -> None:
         if session.runs is None or not session.parent_run_id:
             return
