@@ -278,3 +278,36 @@ def test_study_runs_turn_mlflow_failures_into_one_line(tmp_path):
     with pytest.raises(TrackingError, match=r"^MLflow sqlite:///.*: cannot reopen the parent run \(") as failure:
         runs.mark_running("0" * 32)
     assert "\n" not in str(failure.value)
+
+
+def test_a_second_process_tagging_the_experiment_at_once_is_no_error(tmp_path):
+    # Two sweep workers both find the experiment untagged; a PostgreSQL-backed server refuses
+    # the second insert of the tag (seen in the integration suite). The tag is there: no error.
+    import mlflow
+    from mlflow.exceptions import MlflowException
+
+    from pinowave.tracking.settings import EXPERIMENT_KIND_TAG, MODEL_TRAINING_KIND, model_training_experiment
+
+    client = mlflow.MlflowClient(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    experiment_id = model_training_experiment(client, "race")
+
+    class RacedClient:
+        """Sees the experiment as untagged, then loses the insert to the other process."""
+
+        tracking_uri = client.tracking_uri
+
+        def get_experiment_by_name(self, name):
+            found = client.get_experiment_by_name(name)
+            return type("Untagged", (), {"experiment_id": found.experiment_id, "tags": {}})()
+
+        def set_experiment_tag(self, *args):
+            raise MlflowException("duplicate key value violates unique constraint experiment_tag_pk")
+
+        def get_experiment(self, experiment_id):
+            return client.get_experiment(experiment_id)
+
+    assert model_training_experiment(RacedClient(), "race") == experiment_id
+    assert client.get_experiment(experiment_id).tags[EXPERIMENT_KIND_TAG] == MODEL_TRAINING_KIND
+    client.delete_experiment_tag(experiment_id, EXPERIMENT_KIND_TAG)  # a real failure still surfaces
+    with pytest.raises(MlflowException):
+        model_training_experiment(RacedClient(), "race")

@@ -129,10 +129,18 @@ def model_training_experiment(client, name: str) -> str:
         client: An ``mlflow.MlflowClient``.
         name: The experiment name.
     """
+    from mlflow.exceptions import MlflowException
+
     found = client.get_experiment_by_name(name)
     experiment_id = found.experiment_id if found else create_experiment(client, name)
     if found is None or EXPERIMENT_KIND_TAG not in found.tags:
-        client.set_experiment_tag(experiment_id, EXPERIMENT_KIND_TAG, MODEL_TRAINING_KIND)
+        try:
+            client.set_experiment_tag(experiment_id, EXPERIMENT_KIND_TAG, MODEL_TRAINING_KIND)
+        except MlflowException:
+            # Two processes tagging at once (the workers of a sweep): a database-backed server
+            # refuses the second insert of the same key. The tag being there is all we need.
+            if client.get_experiment(experiment_id).tags.get(EXPERIMENT_KIND_TAG) != MODEL_TRAINING_KIND:
+                raise
     return experiment_id
 
 
