@@ -302,3 +302,51 @@ def test_deep_water_is_a_depth_and_nan_is_not():
         PINOLoss(DX, DT, float("nan"))
     with pytest.raises(LossInputError, match=r"PINOLoss: order = True: must be an integer >= 1"):
         PINOLoss(DX, DT, DEPTH, order=True)
+
+
+def _radar_observation(eta, shift_points=0):
+    """The radar snapshots (every 5th time step) of ``eta``, on x measured from the antenna."""
+    from pinowave.physics.spectral import spectral_derivative
+    from pinowave.sensors import radar_intensity
+    from pinowave.training.loss import RadarObservation
+
+    x = torch.arange(NX, dtype=torch.float64) * DX
+    index = torch.arange(0, NT, 5)
+    snapshots = torch.roll(eta, shift_points, dims=-2)[..., index]
+    slope = spectral_derivative(snapshots, DX, dim=-2)  # the sea is periodic on this grid
+    return RadarObservation(radar_intensity(snapshots, x, slope=slope), index, x, 30.0)
+
+
+def test_radar_term_is_small_on_the_true_sea_and_large_on_a_shifted_one(sample):
+    eta, _ = sample
+    calibration = eta[:, NX // 2 : NX // 2 + 1]
+    at_calibration = torch.tensor([NX // 2])
+    loss = PINOLoss(DX, DT, DEPTH, radar_weight=0.5)
+    true_terms = loss(eta, calibration, at_calibration, radar=_radar_observation(eta))
+    shifted_terms = loss(eta, calibration, at_calibration, radar=_radar_observation(eta, shift_points=5))
+    assert set(true_terms) == set(LOSS_TERMS) | {"radar_image"}
+    assert float(true_terms["radar_image"]) < 0.02
+    assert float(shifted_terms["radar_image"]) > 0.3
+    without = {name: value for name, value in true_terms.items() if name not in ("loss", "radar_image")}
+    assert float(true_terms["loss"]) == pytest.approx(
+        float(PINOLoss(DX, DT, DEPTH)(eta, calibration, at_calibration)["loss"]) + 0.5 * float(true_terms["radar_image"])
+    )
+    assert without.keys() == set(LOSS_TERMS) - {"loss"}
+
+
+def test_radar_term_needs_its_snapshots_and_a_valid_weight(sample):
+    eta, _ = sample
+    calibration, at_calibration = eta[:, :1], torch.tensor([0])
+    with pytest.raises(LossInputError, match="radar_weight > 0 needs the radar snapshots"):
+        PINOLoss(DX, DT, DEPTH, radar_weight=1.0)(eta, calibration, at_calibration)
+    observation = _radar_observation(eta)
+    from dataclasses import replace
+
+    with pytest.raises(LossInputError, match="does not fit eta"):
+        PINOLoss(DX, DT, DEPTH, radar_weight=1.0)(
+            eta, calibration, at_calibration, radar=replace(observation, snapshot_index=observation.snapshot_index + NT)
+        )
+    with pytest.raises(LossInputError, match="radar_weight"):
+        PINOLoss(DX, DT, DEPTH, radar_weight=-1.0)
+    # without a weight the snapshots are not looked at
+    assert "radar_image" not in PINOLoss(DX, DT, DEPTH)(eta, calibration, at_calibration, radar=observation)

@@ -22,6 +22,7 @@ from pinowave.data.writer import WaveStoreWriter
 from pinowave.models import PINO, PINOError, count_weights
 from pinowave.sensors.radar import radar_snapshots
 from pinowave.training.loss import PINOLoss
+from pinowave.training.errors import TrainingConfigError
 from pinowave.training.module import PINOModule
 
 NX, NT, DX, DT = 64, 64, 8.0, 0.5  # the depth is linear_sea's DEPTH
@@ -184,3 +185,45 @@ def test_file_without_radar_fields_is_one_line(tmp_path):
         writer.finalize()
     with pytest.raises(StoreError, match=r"field 'radar_intensity' is missing, needed for case 'radar'"):
         WaveDataModule(str(path), case="radar")
+
+
+def _radar_module(datamodule: WaveDataModule, **options) -> PINOModule:
+    return PINOModule(
+        case="radar", n_sensors=datamodule.n_sensors, nx=datamodule.nx, nt=datamodule.nt,
+        dx=datamodule.dx, dt=datamodule.dt, depth=datamodule.depth,
+        layers=1, modes=4, width=4, padding=4, input_normalization="standardize", **options,
+    )
+
+
+def test_radar_batches_carry_what_the_radar_image_term_needs(radar_file):
+    datamodule = WaveDataModule(radar_file, case="radar", batch_size=4, t_stride=2)
+    batch = next(iter(datamodule.train_dataloader()))
+    # snapshots every STRIDE = 4 steps of 0.5 s are every 2nd step of the subsampled 1-s grid
+    assert batch["snapshot_index"][0].tolist() == list(range(0, NT // 2, STRIDE // 2))
+    np.testing.assert_allclose(batch["x"][0].numpy(), np.arange(NX) * DX)
+    assert float(batch["antenna_height"][0]) == 30.0
+    # on a grid of 1.5 s the 2-s snapshots fall between the time steps: no index, and a clear error
+    off_grid = WaveDataModule(radar_file, case="radar", batch_size=4, t_stride=3)
+    batch = next(iter(off_grid.train_dataloader()))
+    assert "snapshot_index" not in batch
+    module = _radar_module(off_grid, radar_weight=1.0)
+    with pytest.raises(TrainingConfigError, match=r"radar_weight > 0 needs every radar snapshot on the output time grid"):
+        module.training_step(batch, 0)
+
+
+def test_fit_with_the_radar_image_term_logs_it(radar_file, tmp_path):
+    datamodule = WaveDataModule(radar_file, case="radar", batch_size=4)
+    module = _radar_module(datamodule, radar_weight=1.0)
+    trainer = Trainer(
+        max_epochs=1, accelerator="cpu", logger=False, enable_checkpointing=False,
+        enable_progress_bar=False, enable_model_summary=False, default_root_dir=tmp_path,
+    )
+    trainer.fit(module, datamodule=datamodule)
+    for stage in ("train", "val"):
+        value = float(trainer.callback_metrics[f"{stage}/radar_image"])
+        assert 0.0 <= value <= 2.0
+
+
+def test_radar_weight_needs_the_radar_case():
+    with pytest.raises(TrainingConfigError, match="model.radar_weight = 1.0 needs case 'radar'"):
+        PINOModule(case="buoy", nx=NX, nt=NT, layers=1, modes=4, width=4, padding=4, radar_weight=1.0)

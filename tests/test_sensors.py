@@ -11,6 +11,7 @@ from pinowave.sensors import (
     buoy_indices,
     buoy_series,
     nominal_incidence_angle,
+    radar_image_mismatch,
     radar_intensity,
     radar_snapshots,
     shadow_mask,
@@ -260,3 +261,74 @@ def test_radar_rejects_bad_geometry_and_timing():
         shadow_mask(torch.zeros(31, 2), x)
     with pytest.raises(SensorInputError, match="noise_std"):
         radar_snapshots(torch.zeros(30, 2), x, dt=1.0, interval=1.0, noise_std=-1.0)
+
+
+# ---------------------------------------------------------------- radar-image mismatch
+
+
+def _linear_sea_snapshots(shift: float = 0.0, nx: int = 500, n_snapshots: int = 20):
+    """Three linear deep-water waves travelling towards +x at snapshot times 0, 2, ... s:
+    eta and its exact slope, ``(1, nx, n_snapshots)``, on x from the antenna."""
+    x = _grid(nx)
+    t = 2.0 * torch.arange(n_snapshots, dtype=torch.float64)
+    eta = torch.zeros(nx, n_snapshots, dtype=torch.float64)
+    slope = torch.zeros_like(eta)
+    for amplitude, wavelength, phase in ((1.0, 150.0, 0.3), (0.5, 110.0, 2.0), (0.3, 80.0, 4.1)):
+        k = 2 * math.pi / wavelength
+        omega = math.sqrt(9.81 * k)
+        theta = k * (x[:, None] - shift) - omega * t[None, :] + phase
+        eta += amplitude * torch.cos(theta)
+        slope -= amplitude * k * torch.sin(theta)
+    return x, eta[None], slope[None]
+
+
+def _observed(eta, slope, x, c1=1.0, c2=0.0):
+    return radar_intensity(eta, x, c1=c1, c2=c2, slope=slope)
+
+
+def test_radar_image_mismatch_vanishes_on_the_true_sea_whatever_the_calibration():
+    x, eta, slope = _linear_sea_snapshots()
+    central = slice(125, 375)
+    plain = radar_image_mismatch(eta, _observed(eta, slope, x), x, rows=central)
+    calibrated = radar_image_mismatch(eta, _observed(eta, slope, x, c1=2.5, c2=0.4), x, rows=central)
+    assert plain.shape == (1,)
+    assert float(plain) < 1e-3
+    assert float(calibrated) == pytest.approx(float(plain), abs=1e-9)
+
+
+def test_radar_image_mismatch_sees_the_phase_but_hardly_the_amplitude():
+    x, eta, slope = _linear_sea_snapshots()
+    observed = _observed(eta, slope, x)
+    central = slice(125, 375)
+    _, shifted, _ = _linear_sea_snapshots(shift=150.0 / 4)
+    quarter = radar_image_mismatch(shifted, observed, x, rows=central)
+    mirror = radar_image_mismatch(-eta, observed, x, rows=central)
+    halved = radar_image_mismatch(0.5 * eta, observed, x, rows=central)
+    assert float(quarter) > 0.5
+    assert float(mirror) > 1.5
+    assert float(halved) < 0.02  # the amplitude is the calibration buoy's business
+
+
+def test_radar_image_mismatch_stays_informative_with_receiver_noise():
+    x, eta, slope = _linear_sea_snapshots()
+    observed = _observed(eta, slope, x)
+    noise_std = 0.05 * float(observed.max() - observed.min())
+    generator = torch.Generator().manual_seed(0)
+    noisy = observed + noise_std * torch.randn(observed.shape, generator=generator, dtype=observed.dtype)
+    _, shifted, _ = _linear_sea_snapshots(shift=150.0 / 4)
+    central = slice(125, 375)
+    true_value = float(radar_image_mismatch(eta, noisy, x, rows=central))
+    assert true_value < 0.5 * float(radar_image_mismatch(shifted, noisy, x, rows=central))
+
+
+def test_radar_image_mismatch_has_gradients_and_rejects_bad_shapes():
+    x, eta, slope = _linear_sea_snapshots()
+    observed = _observed(eta, slope, x)
+    _, guess, _ = _linear_sea_snapshots(shift=10.0)
+    guess = guess.clone().requires_grad_(True)
+    radar_image_mismatch(guess, observed, x, rows=slice(125, 375)).sum().backward()
+    assert torch.isfinite(guess.grad).all() and float(guess.grad.abs().max()) > 0
+    with pytest.raises(SensorInputError, match="radar_image_mismatch"):
+        radar_image_mismatch(eta, observed[..., :-1], x)
+    with pytest.raises(SensorInputError, match="radar_image_mismatch: x"):
+        radar_image_mismatch(eta, observed, x[:-1])

@@ -25,6 +25,12 @@ key                           shape, dtype                meaning
 ``steepness``, ``hs``                                     (NaN for real measurements)
 ``eta``, ``phis``             (b, nx, nt) float32         ground truth [m], [m^2/s], only when
                                                           the file has it
+``x``                         (b, nx) float32             positions [m] from the antenna
+                                                          (case ``"radar"``)
+``antenna_height``            (b,) float32                antenna height [m] (case ``"radar"``)
+``snapshot_index``            (b, n_snap) int64           time index of each snapshot on the
+                                                          (subsampled) grid (case ``"radar"``,
+                                                          when every snapshot lies on it)
 ============================  ==========================  =======================================
 
 Subsampling (``x_stride``, ``t_stride``) keeps every ``x_stride``-th position starting at
@@ -106,6 +112,16 @@ class WaveSamples(Dataset):
             "dt": torch.tensor(grid.dt * t_stride, dtype=torch.float32),
             "depth": torch.tensor(grid.depth, dtype=torch.float32),
         }
+        radar = store.radar if self.case.name == "radar" else None
+        if radar is not None:
+            # what the loss's radar-image term needs besides the intensities (PINOLoss)
+            self._scalars["x"] = torch.as_tensor(grid.x[::x_stride], dtype=torch.float32)
+            self._scalars["antenna_height"] = torch.tensor(radar.antenna_height, dtype=torch.float32)
+            t = grid.t[::t_stride]
+            index = np.rint((radar.t - t[0]) / (grid.dt * t_stride)).astype(np.int64)
+            inside = bool(np.all((index >= 0) & (index < t.size)))
+            if inside and np.allclose(t[index], radar.t, rtol=0.0, atol=1e-6 * grid.dt):
+                self._scalars["snapshot_index"] = torch.from_numpy(index)
         self._fields = self.case.fields + (("eta", "phis") if ground_truth else ())
         self._measured = self.case.validity_field is not None and store.buoy_measured
         if self._measured:

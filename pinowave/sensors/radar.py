@@ -31,6 +31,7 @@ from typing import Annotated
 import torch
 
 from pinowave.configs import FINITE, NON_NEGATIVE, POSITIVE
+from pinowave.physics.spectral import spectral_derivative
 from pinowave.sensors.buoys import SensorInputError
 
 DEFAULT_ANTENNA_HEIGHT: float = 30.0
@@ -265,6 +266,81 @@ def radar_intensity(
     tilt = tilt_modulation(eta, x, antenna_height=antenna_height, c1=c1, c2=c2, slope=slope, antenna_x=antenna_x)
     dark = shadow_mask(eta, x, antenna_height=antenna_height, antenna_x=antenna_x)
     return torch.where(dark, torch.zeros_like(tilt), tilt)
+
+
+def radar_image_mismatch(
+    eta_snapshots: torch.Tensor,
+    intensity: torch.Tensor,
+    x: torch.Tensor,
+    *,
+    antenna_height: float = DEFAULT_ANTENNA_HEIGHT,
+    antenna_x: float = 0.0,
+    window_alpha: float = 0.05,
+    rows: slice = slice(None),
+) -> torch.Tensor:
+    """How far the radar images of an elevation are from the observed ones, free of calibration.
+
+    The intensity of a lit pixel is ``c1 cos(Theta~) + c2`` (paper Eq. 3) with constants c1 > 0,
+    c2 that a real radar does not know. Removing each range bin's mean over the snapshots
+    removes c2 and the range trend of the nominal incidence angle; what is left, the wave
+    modulation, is c1 times the modulation of the elevation's own tilt. The mismatch is one
+    minus the cosine similarity of the two modulations over the lit pixels:
+
+        a_obs = xi - <xi>_t,   a = T(eta) - <T(eta)>_t   (means over the lit snapshots of a bin)
+        mismatch = 1 - <a, a_obs> / (|a| |a_obs|)
+
+    It is 0 for the true elevation (up to the slope's discretisation), about 1 for one whose
+    waves stand a quarter wavelength off, up to 2 for the mirror image; it does not depend
+    on c1 > 0 and c2, and hardly on the amplitude of eta (a buoy has to set that). Pixels the
+    radar saw dark (``intensity <= 0``) are left out: shadowing says little about the phase.
+    With receiver noise, dark pixels that the noise lifts above 0 stay in and only add
+    uncorrelated noise.
+
+    Args:
+        eta_snapshots: Elevation [m] at the snapshot times, ``(batch, nx, n_snapshots)``.
+        intensity: Observed intensities, same shape.
+        x: Grid positions [m], ``(nx,)``, uniform, strictly increasing, all ``>= antenna_x``.
+        antenna_height: Antenna height above still water z_a [m].
+        antenna_x: Horizontal position of the antenna [m].
+        window_alpha: Tukey parameter of the x taper before the spectral slope (the window is
+            not periodic; the slope is exact away from the tapered ends).
+        rows: The x rows compared (e.g. the loss's central region).
+
+    Returns:
+        Mismatch per sample, ``(batch,)``, in [0, 2]; differentiable with respect to
+        ``eta_snapshots``. A sample without modulated lit pixels gets 1.
+
+    Raises:
+        SensorInputError: On shapes, or as :func:`tilt_modulation`.
+    """
+    if eta_snapshots.dim() != 3 or intensity.shape != eta_snapshots.shape:
+        raise SensorInputError(
+            "radar_image_mismatch: eta_snapshots and intensity must both be shaped (batch, nx, n_snapshots), "
+            f"got {tuple(eta_snapshots.shape)} and {tuple(intensity.shape)}"
+        )
+    if x.dim() != 1 or x.shape[0] != eta_snapshots.shape[-2] or x.shape[0] < 3:
+        raise SensorInputError(
+            f"radar_image_mismatch: x must have shape ({eta_snapshots.shape[-2]},) with at least 3 points, got {tuple(x.shape)}"
+        )
+    intensity = intensity.to(eta_snapshots.dtype)
+    dx = float(x[1] - x[0])
+    # Finite differences miss most of the slope of the short waves, which dominate the tilt
+    # modulation: on the true elevation they leave a mismatch of about 0.08, the spectral slope
+    # none in the central region.
+    slope = spectral_derivative(eta_snapshots, dx, dim=-2, window_alpha=window_alpha)
+    tilt = tilt_modulation(eta_snapshots, x, antenna_height=antenna_height, slope=slope, antenna_x=antenna_x)
+    lit = (intensity > 0).to(eta_snapshots.dtype)[:, rows]
+    counts = lit.sum(-1, keepdim=True).clamp_min(1.0)
+
+    def modulation(image: torch.Tensor) -> torch.Tensor:
+        image = image[:, rows]
+        return lit * (image - (lit * image).sum(-1, keepdim=True) / counts)
+
+    observed, predicted = modulation(intensity), modulation(tilt)
+    dot = (observed * predicted).sum(dim=(-2, -1))
+    norms = observed.square().sum(dim=(-2, -1)).sqrt() * predicted.square().sum(dim=(-2, -1)).sqrt()
+    tiny = torch.finfo(eta_snapshots.dtype).tiny
+    return 1.0 - torch.where(norms > tiny, dot / norms.clamp_min(tiny), torch.zeros_like(dot))
 
 
 def radar_snapshots(

@@ -4,6 +4,12 @@ Paper Sec. II.C.2, Eqs. (13)-(18), with the residuals of Eqs. (15)-(16) correcte
 FACTS.md (see ``docs/loss.md``)::
 
     L = w_sensor L_sensor + w_kinematic L_phy,1 + w_dynamic L_phy,2 + lambda_reg L_reg
+        [+ w_radar L_radar]
+
+The last term is ours, not the paper's, and off unless ``radar_weight > 0`` (case B): how
+far the radar images of the predicted elevation are from the observed snapshots
+(:func:`pinowave.sensors.radar_image_mismatch`), so that every lit pixel, not only the one
+calibration buoy, tells the loss where the waves are (docs/radar.md).
 
 The weights are the paper's fixed ones unless ``balancing="relobralo"``
 (:mod:`pinowave.training.balancing`). The surface potential is the linear construction of
@@ -15,6 +21,7 @@ window, and then averaged over the batch.
 """
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
@@ -24,9 +31,10 @@ from pinowave.errors import PinowaveError
 from pinowave.physics.constants import GRAVITY
 from pinowave.physics.regions import central_slices
 from pinowave.physics.residuals import fsbc_residuals, linear_potential
+from pinowave.sensors import SensorInputError, radar_image_mismatch
 from pinowave.training.balancing import BalancingError, ReLoBraLo, check_balancing
 
-__all__ = ["LOSS_TERMS", "LossInputError", "PINOLoss"]
+__all__ = ["LOSS_TERMS", "RADAR_TERM", "LossInputError", "PINOLoss", "RadarObservation"]
 
 LOSS_TERMS: tuple[str, ...] = (
     "loss",
@@ -35,7 +43,27 @@ LOSS_TERMS: tuple[str, ...] = (
     "dynamic",
     "regularization",
 )
-"""Keys of the dict returned by :class:`PINOLoss`."""
+"""Keys of the dict returned by :class:`PINOLoss` (and :data:`RADAR_TERM` with a radar weight)."""
+
+RADAR_TERM: str = "radar_image"
+"""Key of the radar-image term, present when ``radar_weight > 0``."""
+
+
+@dataclass(frozen=True)
+class RadarObservation:
+    """The radar snapshots behind a batch, for the radar-image term.
+
+    Attributes:
+        intensity: Observed intensities, ``(batch, nx, n_snapshots)``, on eta's x grid.
+        snapshot_index: Time index on eta's grid of each snapshot, ``(n_snapshots,)`` int64.
+        x: Grid positions [m] measured from the antenna, ``(nx,)``.
+        antenna_height: Antenna height above still water [m].
+    """
+
+    intensity: Tensor
+    snapshot_index: Tensor
+    x: Tensor
+    antenna_height: float
 
 
 class LossInputError(PinowaveError):
@@ -78,6 +106,11 @@ class PINOLoss(nn.Module):
         kinematic_weight: Weight of ``L_phy,1`` (paper: 1).
         dynamic_weight: Weight of ``L_phy,2`` (paper: 1).
         regularization_weight: ``lambda_reg``, weight of ``L_reg`` (paper: 0.25).
+        radar_weight: Weight of the radar-image term (not in the paper: 0, off). With a
+            positive weight, ``forward`` needs ``radar``; the term is the batch mean of
+            :func:`~pinowave.sensors.radar_image_mismatch` over the central region and the
+            snapshots in its time window, dimensionless (not divided by ``N_norm``) and not
+            balanced by ReLoBraLo.
         balancing: ``"fixed"`` (the paper: the four weights above throughout) or
             ``"relobralo"``: each training step multiplies them by the ReLoBraLo multipliers
             of the terms whose weight is positive (:class:`~pinowave.training.balancing.ReLoBraLo`).
@@ -107,6 +140,7 @@ class PINOLoss(nn.Module):
         kinematic_weight: float = 1.0,
         dynamic_weight: float = 1.0,
         regularization_weight: float = 0.25,
+        radar_weight: float = 0.0,
         balancing: str = "fixed",
         balancing_alpha: float = 0.99,
         balancing_lookback: float = 0.99,
@@ -129,8 +163,9 @@ class PINOLoss(nn.Module):
             "dynamic_weight": dynamic_weight,
             "regularization_weight": regularization_weight,
         }
-        for name, value in weights.items():
+        for name, value in {**weights, "radar_weight": radar_weight}.items():
             require(value, NON_NEGATIVE, name, LossInputError, "PINOLoss")
+        self.radar_weight = float(radar_weight)
         self.dx, self.dt, self.depth = dx, dt, depth
         self.order, self.window_alpha, self.g = order, window_alpha, g
         self.potential_window_alpha = float(potential_window_alpha)
@@ -172,7 +207,7 @@ class PINOLoss(nn.Module):
         return (
             f"dx={self.dx:g}, dt={self.dt:g}, depth={self.depth:g}, order={self.order}, "
             f"window_alpha={self.window_alpha:g}, potential_window_alpha={self.potential_window_alpha:g}, "
-            f"weights=({weights}), balancing={self.balancing!r}"
+            f"weights=({weights}), radar_weight={self.radar_weight:g}, balancing={self.balancing!r}"
         )
 
     def forward(
@@ -183,6 +218,7 @@ class PINOLoss(nn.Module):
         *,
         phis: Tensor | None = None,
         valid: Tensor | None = None,
+        radar: RadarObservation | None = None,
         return_fields: bool = False,
     ) -> dict[str, Tensor] | tuple[dict[str, Tensor], dict[str, Tensor]]:
         """Loss terms of a batch.
@@ -199,10 +235,13 @@ class PINOLoss(nn.Module):
                 measurement (a gap of an imported record): those samples drop out of
                 ``N_norm``, the sensor term and the sensors' standard deviation, which then
                 average over the measured samples only. None: all are measured.
+            radar: The snapshots behind the batch; required when ``radar_weight > 0``,
+                ignored otherwise.
             return_fields: Also return the fields behind the terms.
 
         Returns:
-            ``terms``: dict with keys ``LOSS_TERMS``, each a 0-d tensor; ``"loss"`` is the
+            ``terms``: dict with keys ``LOSS_TERMS`` (and ``RADAR_TERM`` when
+            ``radar_weight > 0``), each a 0-d tensor; ``"loss"`` is the
             weighted total, the others are unweighted. With ``return_fields``, the tuple
             ``(terms, fields)`` where ``fields`` holds, each ``(batch, nx, nt)``: ``"phis"``,
             the surface potential [m^2/s] the residuals used (``phis`` or the linear one),
@@ -211,7 +250,8 @@ class PINOLoss(nn.Module):
 
         Raises:
             LossInputError: On shape, dtype or device mismatches, sensor indices out of
-                range, or an all-zero sensor series (N_norm = 0).
+                range, an all-zero sensor series (N_norm = 0), or a radar weight without
+                ``radar`` (or with snapshots that do not fit eta).
         """
         indices = self._check_inputs(eta, eta_cal, sensor_indices)
         if phis is not None and (
@@ -288,6 +328,9 @@ class PINOLoss(nn.Module):
             self.balancer.update(terms)
             weights = self.effective_weights()
         total = sum(weights[name] * value for name, value in terms.items())
+        if self.radar_weight > 0:
+            terms[RADAR_TERM] = self._radar_term(eta, radar, x_central, t_central)
+            total = total + self.radar_weight * terms[RADAR_TERM]
         terms = {"loss": total, **terms}
         if not return_fields:
             return terms
@@ -296,6 +339,31 @@ class PINOLoss(nn.Module):
             "kinematic": kinematic_field,
             "dynamic": dynamic_field,
         }
+
+    def _radar_term(self, eta: Tensor, radar: RadarObservation | None, rows: slice, times: slice) -> Tensor:
+        """Batch mean of the radar-image mismatch over the central region (see the class)."""
+        if radar is None:
+            raise LossInputError("PINOLoss: radar_weight > 0 needs the radar snapshots (radar=RadarObservation(...))")
+        batch, nx, nt = eta.shape
+        index = torch.as_tensor(radar.snapshot_index, dtype=torch.int64, device=eta.device)
+        if radar.intensity.shape != (batch, nx, index.numel()) or bool(((index < 0) | (index >= nt)).any()):
+            raise LossInputError(
+                f"PINOLoss: radar intensity of shape {tuple(radar.intensity.shape)} with snapshot indices in "
+                f"[{int(index.min())}, {int(index.max())}] does not fit eta of shape {tuple(eta.shape)}"
+            )
+        inside = (index >= times.start) & (index < times.stop)
+        try:
+            mismatch = radar_image_mismatch(
+                eta[..., index[inside]],
+                radar.intensity[..., inside.to(radar.intensity.device)].to(device=eta.device),
+                torch.as_tensor(radar.x, device=eta.device),
+                antenna_height=radar.antenna_height,
+                window_alpha=self.window_alpha,
+                rows=rows,
+            )
+        except SensorInputError as error:
+            raise LossInputError(f"PINOLoss: {error}") from None
+        return mismatch.mean()
 
     @staticmethod
     def _check_inputs(

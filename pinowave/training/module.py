@@ -27,7 +27,7 @@ from pinowave.models import PINO, count_weights
 from pinowave.physics.regions import central_slices
 from pinowave.sensors import CaseName
 from pinowave.training.errors import CheckpointError, TrainingConfigError
-from pinowave.training.loss import LOSS_TERMS, PINOLoss
+from pinowave.training.loss import PINOLoss, RadarObservation
 from pinowave.training.reconstructor import WaveReconstructor
 
 __all__ = ["DATA_LAYOUT_KEY", "PINOModule", "TEST_TABLE_COLUMNS", "load_checkpoint"]
@@ -60,7 +60,7 @@ class PINOModule(LightningModule):
     """Physics-informed neural operator for wave field reconstruction (paper Sec. II.C).
 
     Logged per epoch for ``train``, ``val`` and ``test`` (``<stage>/<name>``): every loss
-    term of :data:`pinowave.training.loss.LOSS_TERMS`, and, when the data have ground truth,
+    term of :data:`pinowave.training.loss.LOSS_TERMS` (and ``radar_image`` with a radar weight), and, when the data have ground truth,
     ``ssp_eta``, ``ssp_phis`` (mean over samples, central region) and their variances
     ``ssp_eta_var``, ``ssp_phis_var``; also ``train/epoch_time_s``, ``train/lr`` and
     ``test/inference_time_s`` (reconstruction time per sample, eta and Phi^s) and, with ground
@@ -102,6 +102,11 @@ class PINOModule(LightningModule):
         kinematic_weight: Weight of L_phy,1.
         dynamic_weight: Weight of L_phy,2.
         regularization_weight: lambda_reg, weight of L_reg.
+        radar_weight: Weight of the radar-image term (case B only; not in the paper: 0, off):
+            one minus the correlation of the range-detrended tilt modulation of the predicted
+            eta with the observed snapshots' (``PINOLoss``, docs/radar.md), so that the loss
+            sees every lit pixel and not only the calibration buoy. Logged as
+            ``<stage>/radar_image``.
         loss_balancing: ``"fixed"`` (the paper's weights throughout) or ``"relobralo"``
             (Bischof & Kraus 2021; :mod:`pinowave.training.balancing`); the effective weights
             are logged per epoch as ``train/weight_<term>``.
@@ -147,6 +152,7 @@ class PINOModule(LightningModule):
         kinematic_weight: float = 1.0,
         dynamic_weight: float = 1.0,
         regularization_weight: float = 0.25,
+        radar_weight: float = 0.0,
         loss_balancing: Literal["fixed", "relobralo"] = "fixed",
         balancing_alpha: float = 0.99,
         balancing_lookback: float = 0.99,
@@ -161,6 +167,10 @@ class PINOModule(LightningModule):
         super().__init__()
         if lr_schedule not in LR_SCHEDULES:
             raise TrainingConfigError(f"model.lr_schedule must be one of {LR_SCHEDULES}, got {lr_schedule!r}")
+        if radar_weight != 0 and case != "radar":
+            raise TrainingConfigError(
+                f"model.radar_weight = {radar_weight!r} needs case 'radar' (the radar images are its data), got case {case!r}"
+            )
         # The run's params are the whole resolved config (pinowave.tracking), not these alone.
         self.save_hyperparameters(logger=False)
         self.configure_models()
@@ -209,6 +219,7 @@ class PINOModule(LightningModule):
             kinematic_weight=h.kinematic_weight,
             dynamic_weight=h.dynamic_weight,
             regularization_weight=h.regularization_weight,
+            radar_weight=h.get("radar_weight", 0.0),  # checkpoints written before the term have none
             # checkpoints written before balancing existed have none of these: the paper's
             balancing=h.get("loss_balancing", "fixed"),
             balancing_alpha=h.get("balancing_alpha", 0.99),
@@ -283,11 +294,33 @@ class PINOModule(LightningModule):
 
     def _step(self, batch: dict[str, Tensor], stage: str) -> Tensor:
         eta, phis = self.reconstructor.reconstruct(batch["input"])
-        terms = self.loss_fn(eta, batch["eta_cal"], batch["sensor_index"], phis=phis, valid=batch.get("eta_cal_valid"))
+        terms = self._loss_terms(eta, phis, batch)
         self._log_terms(terms, stage, batch_size=eta.shape[0])
         if "eta" in batch:
             self._update_ssp(stage, eta.detach(), phis.detach(), batch)
         return terms["loss"]
+
+    def _loss_terms(self, eta: Tensor, phis: Tensor, batch: dict[str, Tensor]) -> dict[str, Tensor]:
+        return self.loss_fn(
+            eta, batch["eta_cal"], batch["sensor_index"], phis=phis, valid=batch.get("eta_cal_valid"),
+            radar=self._radar_observation(batch),
+        )
+
+    def _radar_observation(self, batch: dict[str, Tensor]) -> RadarObservation | None:
+        """The snapshots of a radar batch for the loss's radar-image term (None without the term)."""
+        if self.loss_fn.radar_weight == 0:
+            return None
+        if "snapshot_index" not in batch:
+            raise TrainingConfigError(
+                "model.radar_weight > 0 needs every radar snapshot on the output time grid: "
+                f"the snapshots are not a multiple of dt = {float(batch['dt'][0]):g} s apart (choose data.t_stride so they are)"
+            )
+        return RadarObservation(
+            intensity=batch["input"],
+            snapshot_index=batch["snapshot_index"][0],
+            x=batch["x"][0],
+            antenna_height=float(batch["antenna_height"][0]),
+        )
 
     def training_step(self, batch: dict[str, Tensor], batch_idx: int) -> Tensor:
         loss = self._step(batch, "train")
@@ -303,7 +336,7 @@ class PINOModule(LightningModule):
         if eta.is_cuda:
             torch.cuda.synchronize(eta.device)
         per_sample_time = (time.perf_counter() - started) / eta.shape[0]
-        terms = self.loss_fn(eta, batch["eta_cal"], batch["sensor_index"], phis=phis, valid=batch.get("eta_cal_valid"))
+        terms = self._loss_terms(eta, phis, batch)
         self._log_terms(terms, "test", batch_size=eta.shape[0])
         self.log("test/inference_time_s", per_sample_time, on_step=False, on_epoch=True, batch_size=eta.shape[0], sync_dist=True)
         nan = torch.full_like(batch["peak_wavelength"], float("nan"))
@@ -366,7 +399,7 @@ class PINOModule(LightningModule):
 
     # ------------------------------------------------------------------ logging helpers
     def _log_terms(self, terms: dict[str, Tensor], stage: str, batch_size: int) -> None:
-        for name in LOSS_TERMS:
+        for name in terms:
             self.log(f"{stage}/{name}", terms[name], on_step=False, on_epoch=True, batch_size=batch_size, sync_dist=True)
 
     def _update_ssp(self, stage: str, eta: Tensor, phis: Tensor, batch: dict[str, Tensor]) -> None:
