@@ -8,6 +8,9 @@ so the same seas: only the noise differs), and a PINO is trained and tested on i
 training config (MLflow run per level, experiment ``radar-noise``)::
 
     python benchmarks/radar_noise.py --levels 0 0.05 0.10 --epochs 15
+    python benchmarks/radar_noise.py --levels 0 0.05 0.10 --epochs 15 --tag radar-image-w1 -- --model.radar_weight=1
+
+Arguments after ``--`` go to the training config as overrides; ``--tag`` names the runs apart.
 
 ``range`` is the intensity range of the noise-free radar model with c1 = 1, c2 = 0: from 0
 (shadow, facets facing away) to 1 (normal incidence at the antenna's foot), so 5 % is a
@@ -36,6 +39,8 @@ def main() -> None:
     parser.add_argument("--levels", type=float, nargs="+", default=[0.0, 0.05, 0.10])
     parser.add_argument("--epochs", type=int, default=15)
     parser.add_argument("--out-dir", default="data/radar_noise")
+    parser.add_argument("--tag", default="", help="appended to each MLflow run name")
+    parser.add_argument("overrides", nargs="*", help="training-config overrides (after --)")
     args = parser.parse_args()
     base = GenerationConfig.from_yaml(args.data_config)
     rows = []
@@ -55,8 +60,9 @@ def main() -> None:
                 f"--trainer.max_epochs={args.epochs}",
                 "--trainer.enable_progress_bar=false",
                 "--mlflow.experiment_name=radar-noise",
+                *args.overrides,
             ],
-            mlflow_run_name=f"noise-{level:.2f}",
+            mlflow_run_name=f"noise-{level:.2f}" + (f"-{args.tag}" if args.tag else ""),
             mlflow_tags={"radar_noise_level": f"{level:g}"},
             run_test=True,
         )

@@ -1,9 +1,9 @@
 # Paper case B on a CPU: the paper dataset (conf/data/paper.yaml: 1056 samples, 634 / 211 /
-# 211), 50 radar snapshots in, one calibration buoy (x = 972.7 m) in the sensor loss only, a
-# CPU-sized PINO trained for 28 min (trainer.max_time) on 2 cores: 21 epochs of ~80 s on the
-# development machine (results in docs/radar.md: test SSP(eta) 0.1607, SSP(Phi^s) 0.1260 on
-# the all-mode dataset of the M = 4 generator, 0.1612 / 0.1278 on the current default's; the
-# paper's GPU model: 0.1341).
+# 211), 50 radar snapshots in, one calibration buoy (x = 972.7 m) in the sensor loss, the
+# radar images themselves in the loss too (model.radar_weight), a CPU-sized PINO trained for
+# 28 min (trainer.max_time) on 2 cores: 22 epochs of ~70 s on the development machine
+# (docs/radar.md: test SSP(eta) 0.1286, SSP(Phi^s) 0.0985, run ec19ae70; without the radar
+# term 0.1612 / 0.1278; the paper's GPU model: 0.1341).
 #
 #   pinowave generate --config conf/data/paper.yaml --out data/paper.h5    # once (CPU-heavy: 23-35 min here)
 #   pinowave fit --config conf/cpu_radar.yaml
@@ -11,7 +11,9 @@
 # What makes case B learn is input_normalization: standardize (docs/radar.md): the raw
 # intensities fall ~10x with range (the nominal incidence angle), and that trend, not the
 # waves, dominates the raw input; standardised per range bin with training-set statistics,
-# the wave modulation is what the lifting layer sees.
+# the wave modulation is what the lifting layer sees. What makes it beat the paper is
+# radar_weight: the paper's loss sees one buoy; this term compares the tilt modulation of
+# the predicted eta with every lit pixel of the snapshots, free of the radar's calibration.
 # The time axis of the output is subsampled to dt = 0.4 s (t_stride 2: 500 x 250 points);
 # the snapshots (every 2 s) are all kept. x is not subsampled: the calibration buoy (index
 # 249) would only stay on strides 3 and 83, and dx = 11.7 m resolves 100 m waves poorly.
@@ -31,6 +33,7 @@ model:
   input_normalization: standardize
   potential_window_alpha: 0.5   # taper the outer quarters before the linear Phi^s (docs/loss.md)
   regularization_weight: 1.0    # paper 0.25; its amplitude pull offsets the physics terms' bias towards small waves (docs/radar.md)
+  radar_weight: 1.0             # not in the paper (0); 4 and more let the fields shrink to nothing on the quickstart data
   lr: 0.003
   lr_schedule: budget  # linear decay to 0 over the 28 min (docs/training.md)
 data:
