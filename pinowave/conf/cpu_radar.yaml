@@ -1,9 +1,9 @@
 # Paper case B on a CPU: the paper dataset (conf/data/paper.yaml: 1056 samples, 634 / 211 /
 # 211), 50 radar snapshots in, one calibration buoy (x = 972.7 m) in the sensor loss, the
 # radar images themselves in the loss too (model.radar_weight), a CPU-sized PINO trained for
-# 28 min (trainer.max_time) on 2 cores: 22 epochs of ~70 s on the development machine
-# (docs/radar.md: test SSP(eta) 0.1286, SSP(Phi^s) 0.0985, run ec19ae70; without the radar
-# term 0.1612 / 0.1278; the paper's GPU model: 0.1341).
+# 28 min (trainer.max_time) on 2 cores: 25 epochs of ~70 s on the development machine
+# (docs/radar.md: test SSP(eta) 0.1129, SSP(Phi^s) 0.0968, run 678939e0; without the radar
+# term and with 64 x 64 modes 0.1612 / 0.1278; the paper's GPU model: 0.1341).
 #
 #   pinowave generate --config conf/data/paper.yaml --out data/paper.h5    # once (CPU-heavy: 23-35 min here)
 #   pinowave fit --config conf/cpu_radar.yaml
@@ -26,7 +26,8 @@ trainer:
   devices: 1
 model:
   layers: 2
-  modes: 64            # of 512 x 262 padded points: up to 0.2 rad/m and 3.8 rad/s
+  modes: 128           # x wavenumbers of the 512 padded points: up to 0.40 rad/m (6.4 k_p at Lp = 100 m): the short waves carry the radar's tilt modulation
+  time_modes: 32       # t frequencies of the 256: up to 1.96 rad/s; same weights as 64 x 64 (test SSP(eta) 0.1129 against 0.1286, docs/radar.md)
   width: 12
   padding: 12
   time_padding: 6      # 250 -> 256 time points in the Fourier layers, a fast FFT length (docs/ablation.md)
