@@ -334,6 +334,33 @@ def test_radar_term_is_small_on_the_true_sea_and_large_on_a_shifted_one(sample):
     assert without.keys() == set(LOSS_TERMS) - {"loss"}
 
 
+def test_radar_term_does_not_pull_a_shrinking_field_ever_harder(sample):
+    # The image mismatch is blind to amplitude, so its gradient grows as 1 / amplitude; the
+    # gate min(1, std(eta) / std(eta_cal)) keeps it at its full-amplitude size (ungated, it
+    # grows 100x here).
+    eta, _ = sample
+    calibration = eta[:, NX // 2 : NX // 2 + 1]
+    at_calibration = torch.tensor([NX // 2])
+    observation = _radar_observation(eta, shift_points=5)
+
+    def term_and_gradient_norm(loss, scale):
+        field = (scale * eta).requires_grad_(True)
+        term = loss(field, calibration, at_calibration, radar=observation)["radar_image"]
+        (gradient,) = torch.autograd.grad(term, field)
+        return float(term.detach()), float(gradient.norm())
+
+    gated = PINOLoss(DX, DT, DEPTH, radar_weight=1.0, radar_amplitude_gate=True)
+    (full_term, full_gradient), (small_term, small_gradient) = (term_and_gradient_norm(gated, s) for s in (1.0, 0.01))
+    assert 0.3 < full_term and small_term < 0.05 * full_term
+    assert 1 / 3 < small_gradient / full_gradient < 3
+    ungated = PINOLoss(DX, DT, DEPTH, radar_weight=1.0)
+    (_, full_gradient), (small_term, small_gradient) = (term_and_gradient_norm(ungated, s) for s in (1.0, 0.01))
+    assert small_term == pytest.approx(full_term, rel=0.05)
+    assert small_gradient / full_gradient > 30
+    with pytest.raises(LossInputError, match="radar_amplitude_gate"):
+        PINOLoss(DX, DT, DEPTH, radar_weight=1.0, radar_amplitude_gate=1)
+
+
 def test_radar_term_needs_its_snapshots_and_a_valid_weight(sample):
     eta, _ = sample
     calibration, at_calibration = eta[:, :1], torch.tensor([0])

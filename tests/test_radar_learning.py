@@ -21,8 +21,8 @@ from pinowave.data.layout import Grid, RadarSettings, SampleMetadata, StoreLayou
 from pinowave.data.writer import WaveStoreWriter
 from pinowave.models import PINO, PINOError, count_weights
 from pinowave.sensors.radar import radar_snapshots
-from pinowave.training.loss import PINOLoss
 from pinowave.training.errors import TrainingConfigError
+from pinowave.training.loss import PINOLoss
 from pinowave.training.module import PINOModule
 
 NX, NT, DX, DT = 64, 64, 8.0, 0.5  # the depth is linear_sea's DEPTH
@@ -211,9 +211,11 @@ def test_radar_batches_carry_what_the_radar_image_term_needs(radar_file):
         module.training_step(batch, 0)
 
 
-def test_fit_with_the_radar_image_term_logs_it(radar_file, tmp_path):
+@pytest.mark.parametrize("gate", [False, True])
+def test_fit_with_the_radar_image_term_logs_it(radar_file, tmp_path, gate):
     datamodule = WaveDataModule(radar_file, case="radar", batch_size=4)
-    module = _radar_module(datamodule, radar_weight=1.0)
+    module = _radar_module(datamodule, radar_weight=1.0, radar_amplitude_gate=gate)
+    assert module.loss_fn.radar_amplitude_gate is gate
     trainer = Trainer(
         max_epochs=1, accelerator="cpu", logger=False, enable_checkpointing=False,
         enable_progress_bar=False, enable_model_summary=False, default_root_dir=tmp_path,

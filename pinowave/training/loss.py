@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
-from pinowave.configs import NON_NEGATIVE, POSITIVE, WATER_DEPTH, at_least, require, within
+from pinowave.configs import BOOLEAN, NON_NEGATIVE, POSITIVE, WATER_DEPTH, at_least, require, within
 from pinowave.errors import PinowaveError
 from pinowave.physics.constants import GRAVITY
 from pinowave.physics.regions import central_slices
@@ -111,6 +111,13 @@ class PINOLoss(nn.Module):
             :func:`~pinowave.sensors.radar_image_mismatch` over the central region and the
             snapshots in its time window, dimensionless (not divided by ``N_norm``) and not
             balanced by ReLoBraLo.
+        radar_amplitude_gate: Scale each sample's radar-image mismatch by ``min(1, std_C(eta)
+            / std(eta_cal))``, held constant in the backward pass. The mismatch is blind to
+            amplitude, so its gradient grows as 1 / amplitude; the gate keeps a shrinking
+            field from being pulled ever harder, which is what makes the fields collapse
+            under heavy receiver noise or at radar weights of 4 and more (docs/radar.md). Off
+            by default: on clean images it costs a little accuracy, since it also mutes the
+            term while the young network's fields are still small.
         balancing: ``"fixed"`` (the paper: the four weights above throughout) or
             ``"relobralo"``: each training step multiplies them by the ReLoBraLo multipliers
             of the terms whose weight is positive (:class:`~pinowave.training.balancing.ReLoBraLo`).
@@ -141,6 +148,7 @@ class PINOLoss(nn.Module):
         dynamic_weight: float = 1.0,
         regularization_weight: float = 0.25,
         radar_weight: float = 0.0,
+        radar_amplitude_gate: bool = False,
         balancing: str = "fixed",
         balancing_alpha: float = 0.99,
         balancing_lookback: float = 0.99,
@@ -165,7 +173,9 @@ class PINOLoss(nn.Module):
         }
         for name, value in {**weights, "radar_weight": radar_weight}.items():
             require(value, NON_NEGATIVE, name, LossInputError, "PINOLoss")
+        require(radar_amplitude_gate, BOOLEAN, "radar_amplitude_gate", LossInputError, "PINOLoss")
         self.radar_weight = float(radar_weight)
+        self.radar_amplitude_gate = radar_amplitude_gate
         self.dx, self.dt, self.depth = dx, dt, depth
         self.order, self.window_alpha, self.g = order, window_alpha, g
         self.potential_window_alpha = float(potential_window_alpha)
@@ -207,7 +217,8 @@ class PINOLoss(nn.Module):
         return (
             f"dx={self.dx:g}, dt={self.dt:g}, depth={self.depth:g}, order={self.order}, "
             f"window_alpha={self.window_alpha:g}, potential_window_alpha={self.potential_window_alpha:g}, "
-            f"weights=({weights}), radar_weight={self.radar_weight:g}, balancing={self.balancing!r}"
+            f"weights=({weights}), radar_weight={self.radar_weight:g}, radar_amplitude_gate={self.radar_amplitude_gate}, "
+            f"balancing={self.balancing!r}"
         )
 
     def forward(
@@ -329,7 +340,8 @@ class PINOLoss(nn.Module):
             weights = self.effective_weights()
         total = sum(weights[name] * value for name, value in terms.items())
         if self.radar_weight > 0:
-            terms[RADAR_TERM] = self._radar_term(eta, radar, x_central, t_central)
+            amplitude_ratio = torch.where(std_cal > 0, std_pred / std_cal, torch.ones_like(std_pred)).detach()
+            terms[RADAR_TERM] = self._radar_term(eta, radar, x_central, t_central, amplitude_ratio)
             total = total + self.radar_weight * terms[RADAR_TERM]
         terms = {"loss": total, **terms}
         if not return_fields:
@@ -340,8 +352,10 @@ class PINOLoss(nn.Module):
             "dynamic": dynamic_field,
         }
 
-    def _radar_term(self, eta: Tensor, radar: RadarObservation | None, rows: slice, times: slice) -> Tensor:
-        """Batch mean of the radar-image mismatch over the central region (see the class)."""
+    def _radar_term(
+        self, eta: Tensor, radar: RadarObservation | None, rows: slice, times: slice, amplitude_ratio: Tensor
+    ) -> Tensor:
+        """Batch mean of the radar-image mismatch over the central region, gated if asked (see the class)."""
         if radar is None:
             raise LossInputError("PINOLoss: radar_weight > 0 needs the radar snapshots (radar=RadarObservation(...))")
         batch, nx, nt = eta.shape
@@ -363,6 +377,10 @@ class PINOLoss(nn.Module):
             )
         except SensorInputError as error:
             raise LossInputError(f"PINOLoss: {error}") from None
+        if self.radar_amplitude_gate:
+            # Without it, a field that shrinks is pulled ever harder by the images until the
+            # calibration buoy loses its grip on the amplitude (see the class).
+            mismatch = amplitude_ratio.clamp(max=1.0) * mismatch
         return mismatch.mean()
 
     @staticmethod

@@ -107,6 +107,10 @@ class PINOModule(LightningModule):
             eta with the observed snapshots' (``PINOLoss``, docs/radar.md), so that the loss
             sees every lit pixel and not only the calibration buoy. Logged as
             ``<stage>/radar_image``.
+        radar_amplitude_gate: Scale the radar-image term by min(1, std(eta) / std(eta_cal)),
+            with no gradient through the factor (``PINOLoss``): keeps the fields from
+            collapsing under heavy receiver noise (docs/radar.md); off by default, since on
+            clean images it costs a little accuracy.
         loss_balancing: ``"fixed"`` (the paper's weights throughout) or ``"relobralo"``
             (Bischof & Kraus 2021; :mod:`pinowave.training.balancing`); the effective weights
             are logged per epoch as ``train/weight_<term>``.
@@ -153,6 +157,7 @@ class PINOModule(LightningModule):
         dynamic_weight: float = 1.0,
         regularization_weight: float = 0.25,
         radar_weight: float = 0.0,
+        radar_amplitude_gate: bool = False,
         loss_balancing: Literal["fixed", "relobralo"] = "fixed",
         balancing_alpha: float = 0.99,
         balancing_lookback: float = 0.99,
@@ -220,6 +225,7 @@ class PINOModule(LightningModule):
             dynamic_weight=h.dynamic_weight,
             regularization_weight=h.regularization_weight,
             radar_weight=h.get("radar_weight", 0.0),  # checkpoints written before the term have none
+            radar_amplitude_gate=h.get("radar_amplitude_gate", False),
             # checkpoints written before balancing existed have none of these: the paper's
             balancing=h.get("loss_balancing", "fixed"),
             balancing_alpha=h.get("balancing_alpha", 0.99),
