@@ -357,6 +357,8 @@ def test_radar_term_does_not_pull_a_shrinking_field_ever_harder(sample):
     (_, full_gradient), (small_term, small_gradient) = (term_and_gradient_norm(ungated, s) for s in (1.0, 0.01))
     assert small_term == pytest.approx(full_term, rel=0.05)
     assert small_gradient / full_gradient > 30
+    # validation sees the ungated term, or it would prefer small fields
+    assert term_and_gradient_norm(gated.eval(), 0.01)[0] == pytest.approx(small_term)
     with pytest.raises(LossInputError, match="radar_amplitude_gate"):
         PINOLoss(DX, DT, DEPTH, radar_weight=1.0, radar_amplitude_gate=1)
 

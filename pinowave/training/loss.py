@@ -115,7 +115,9 @@ class PINOLoss(nn.Module):
             / std(eta_cal))``, held constant in the backward pass. The mismatch is blind to
             amplitude, so its gradient grows as 1 / amplitude; the gate keeps a shrinking
             field from being pulled ever harder, which is what makes the fields collapse
-            under heavy receiver noise or at radar weights of 4 and more (docs/radar.md). Off
+            under heavy receiver noise or at radar weights of 4 and more (docs/radar.md). Like
+            the balancing, it steers the optimiser only: in eval mode the term is ungated,
+            since a gated value would make validation prefer small fields. Off
             by default: on clean images it costs a little accuracy, since it also mutes the
             term while the young network's fields are still small.
         balancing: ``"fixed"`` (the paper: the four weights above throughout) or
@@ -377,9 +379,10 @@ class PINOLoss(nn.Module):
             )
         except SensorInputError as error:
             raise LossInputError(f"PINOLoss: {error}") from None
-        if self.radar_amplitude_gate:
+        if self.radar_amplitude_gate and self.training:
             # Without it, a field that shrinks is pulled ever harder by the images until the
-            # calibration buoy loses its grip on the amplitude (see the class).
+            # calibration buoy loses its grip on the amplitude (see the class). In eval mode
+            # the term stays ungated, or val/loss would reward small fields.
             mismatch = amplitude_ratio.clamp(max=1.0) * mismatch
         return mismatch.mean()
 
