@@ -34,7 +34,7 @@ model:
   input_normalization: standardize
   potential_window_alpha: 0.5   # taper the outer quarters before the linear Phi^s (docs/loss.md)
   regularization_weight: 1.0    # paper 0.25; its amplitude pull offsets the physics terms' bias towards small waves (docs/radar.md)
-  radar_weight: 1.0             # not in the paper (0); 4 and more, or radar noise of 10 % of the intensity range, let the fields shrink to nothing (docs/radar.md)
+  radar_weight: 1.0             # not in the paper (0); 4 and more, or radar noise of 10 % of the intensity range, let the fields shrink to nothing unless model.radar_amplitude_gate is on (docs/radar.md)
   lr: 0.003
   lr_schedule: budget  # linear decay to 0 over the 28 min (docs/training.md)
 data:
