@@ -181,7 +181,7 @@ def test_two_process_ddp_spawn_run_logs_one_mlflow_run(store, tmp_path):
 
 @pytest.mark.parametrize("config", sorted(p.name for p in (Path(__file__).parents[1] / "conf").glob("*.yaml")))
 def test_shipped_training_configs_parse(config, monkeypatch):
-    """Every shipped training config parses completely; the radar preset standardises its input."""
+    """Every shipped training config parses completely; the CPU radar presets standardise their input."""
     import contextlib
     import io
 
@@ -195,7 +195,7 @@ def test_shipped_training_configs_parse(config, monkeypatch):
         code = pinowave_main(["fit", "--config", f"conf/{config}", "--print_config"])
     assert code == 0, err.getvalue()[-800:]
     parsed = yaml.safe_load(out.getvalue())
-    expected = "standardize" if parsed["data"]["case"] == "radar" and "cpu" in config else None
+    expected = "standardize" if parsed["data"]["case"] == "radar" and config != "radar_paper.yaml" else None
     if expected:
         assert parsed["model"]["input_normalization"] == expected
 
