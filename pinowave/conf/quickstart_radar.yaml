@@ -5,7 +5,7 @@
 #
 #   pinowave fit --config conf/quickstart_radar.yaml
 #
-# docs/radar.md, run qs-radar-e100-taper05: the validation calibration term falls 12x
+# docs/radar.md, MLflow run c60ee914: the validation calibration term falls 12x
 # (1.02 -> 0.087 after 69 epochs); the best checkpoint (epoch 38 by val/loss) gives test
 # SSP(eta) 0.151, SSP(Phi^s) 0.146, test calibration term 0.095. With 30 epochs of the
 # quickstart's step schedule it stalls near 0.13 (7.7x): 22 samples want more epochs.

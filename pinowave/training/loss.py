@@ -117,9 +117,9 @@ class PINOLoss(nn.Module):
             field from being pulled ever harder, which is what makes the fields collapse
             under heavy receiver noise or at radar weights of 4 and more (docs/radar.md). Like
             the balancing, it steers the optimiser only: in eval mode the term is ungated,
-            since a gated value would make validation prefer small fields. Off
-            by default: on clean images it costs a little accuracy, since it also mutes the
-            term while the young network's fields are still small.
+            since a gated value would make validation prefer small fields. Off by default:
+            on clean images it costs a little accuracy, since it also mutes the term while
+            the young network's fields are still small.
         balancing: ``"fixed"`` (the paper: the four weights above throughout) or
             ``"relobralo"``: each training step multiplies them by the ReLoBraLo multipliers
             of the terms whose weight is positive (:class:`~pinowave.training.balancing.ReLoBraLo`).
@@ -219,8 +219,8 @@ class PINOLoss(nn.Module):
         return (
             f"dx={self.dx:g}, dt={self.dt:g}, depth={self.depth:g}, order={self.order}, "
             f"window_alpha={self.window_alpha:g}, potential_window_alpha={self.potential_window_alpha:g}, "
-            f"weights=({weights}), radar_weight={self.radar_weight:g}, radar_amplitude_gate={self.radar_amplitude_gate}, "
-            f"balancing={self.balancing!r}"
+            f"weights=({weights}), radar_weight={self.radar_weight:g}, "
+            f"radar_amplitude_gate={self.radar_amplitude_gate}, balancing={self.balancing!r}"
         )
 
     def forward(
