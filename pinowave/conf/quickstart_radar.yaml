@@ -1,14 +1,14 @@
 # Radar case B on the quickstart data: the quickstart's CPU-sized PINO with the settings of
 # conf/cpu_radar.yaml (radar input standardised per range bin, the radar images in the loss,
-# 128 x-modes with 32 t-modes, variance weight 1, the wider potential taper), trained for up
-# to 100 epochs on the 22 training samples: about 3 min on 2 cores.
+# 128 x-modes with 32 t-modes, variance weight 1, the wider potential taper), trained for
+# 100 epochs on the 22 training samples: about 4 min on 2 cores.
 #
 #   pinowave fit --config conf/quickstart_radar.yaml
 #
-# docs/radar.md, MLflow run c60ee914: the validation calibration term falls 12x
-# (1.02 -> 0.087 after 69 epochs); the best checkpoint (epoch 38 by val/loss) gives test
-# SSP(eta) 0.151, SSP(Phi^s) 0.146, test calibration term 0.095. With 30 epochs of the
-# quickstart's step schedule it stalls near 0.13 (7.7x): 22 samples want more epochs.
+# docs/radar.md: the validation calibration term falls 12.5x (1.020 -> 0.082 in 100 epochs)
+# and the best checkpoint by that term gives test SSP(eta) 0.139, SSP(Phi^s) 0.135, test
+# calibration term 0.084. With 30 epochs of the quickstart's step schedule it stalls near
+# 0.13 (7.7x): 22 samples want more epochs.
 seed_everything: 0
 trainer:
   max_epochs: 100
@@ -33,8 +33,12 @@ data:
   case: radar
   batch_size: 2
   num_workers: 0
+checkpoint:
+  monitor: val/sensor  # the held-out calibration buoy: val/loss flattens at ~40 epochs while
+                       # this term keeps falling (test SSP(eta) 0.139 against 0.151, better on 7 of 7)
 early_stopping:
-  patience: 30         # val/loss flattens long before the calibration term stops falling
+  monitor: val/sensor
+  patience: 30
 test_after_fit: true
 mlflow:
   experiment_name: quickstart
