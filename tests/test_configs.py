@@ -31,7 +31,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def test_every_kind_has_its_packaged_configs():
-    assert {"quickstart", "quickstart_radar", "buoy_paper", "radar_paper", "cpu_buoy", "cpu_radar"} <= set(packaged_configs("training"))
+    training_presets = {"quickstart", "quickstart_radar", "buoy_paper", "radar_paper", "cpu_buoy", "cpu_radar"}
+    assert training_presets <= set(packaged_configs("training"))
     assert {"quickstart", "paper"} <= set(packaged_configs("generation"))
     assert {"quickstart", "buoy_paper", "radar_paper"} <= set(packaged_configs("sweep"))
     # the clone's conf/ and sweeps/ are the packaged folders, so the README's paths name them

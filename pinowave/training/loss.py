@@ -342,8 +342,14 @@ class PINOLoss(nn.Module):
             weights = self.effective_weights()
         total = sum(weights[name] * value for name, value in terms.items())
         if self.radar_weight > 0:
-            amplitude_ratio = torch.where(std_cal > 0, std_pred / std_cal, torch.ones_like(std_pred)).detach()
-            terms[RADAR_TERM] = self._radar_term(eta, radar, x_central, t_central, amplitude_ratio)
+            mismatch = self._radar_mismatch(eta, radar, x_central, t_central)
+            if self.radar_amplitude_gate and self.training:
+                # Without it, a field that shrinks is pulled ever harder by the images until the
+                # calibration buoy loses its grip on the amplitude (see the class). In eval mode
+                # the term stays ungated, or val/loss would reward small fields.
+                ratio = torch.where(std_cal > 0, std_pred / std_cal, torch.ones_like(std_pred))
+                mismatch = ratio.detach().clamp(max=1.0) * mismatch
+            terms[RADAR_TERM] = mismatch.mean()
             total = total + self.radar_weight * terms[RADAR_TERM]
         terms = {"loss": total, **terms}
         if not return_fields:
@@ -354,10 +360,8 @@ class PINOLoss(nn.Module):
             "dynamic": dynamic_field,
         }
 
-    def _radar_term(
-        self, eta: Tensor, radar: RadarObservation | None, rows: slice, times: slice, amplitude_ratio: Tensor
-    ) -> Tensor:
-        """Batch mean of the radar-image mismatch over the central region, gated if asked (see the class)."""
+    def _radar_mismatch(self, eta: Tensor, radar: RadarObservation | None, rows: slice, times: slice) -> Tensor:
+        """Radar-image mismatch per sample, ``(batch,)``, over the central region (see the class)."""
         if radar is None:
             raise LossInputError("PINOLoss: radar_weight > 0 needs the radar snapshots (radar=RadarObservation(...))")
         batch, nx, nt = eta.shape
@@ -379,12 +383,7 @@ class PINOLoss(nn.Module):
             )
         except SensorInputError as error:
             raise LossInputError(f"PINOLoss: {error}") from None
-        if self.radar_amplitude_gate and self.training:
-            # Without it, a field that shrinks is pulled ever harder by the images until the
-            # calibration buoy loses its grip on the amplitude (see the class). In eval mode
-            # the term stays ungated, or val/loss would reward small fields.
-            mismatch = amplitude_ratio.clamp(max=1.0) * mismatch
-        return mismatch.mean()
+        return mismatch
 
     @staticmethod
     def _check_inputs(
