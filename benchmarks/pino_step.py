@@ -46,6 +46,8 @@ DX = 2000.0 / 512
 DT = 0.2
 DEPTH = 500.0
 PROJECTION_WIDTH = 128
+# default sizes of the network, the batch and the grid (--name): the paper's case A
+SIZES = {"layers": 3, "modes": 128, "width": 32, "padding": 12, "batch": 8, "nx": 500, "nt": 500}
 
 
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
@@ -54,13 +56,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument(
         "--n-sensors", type=int, default=None, help="default: 5 buoys or 50 snapshots"
     )
-    parser.add_argument("--layers", type=int, default=3)
-    parser.add_argument("--modes", type=int, default=128)
-    parser.add_argument("--width", type=int, default=32)
-    parser.add_argument("--padding", type=int, default=12)
-    parser.add_argument("--batch", type=int, default=8)
-    parser.add_argument("--nx", type=int, default=500)
-    parser.add_argument("--nt", type=int, default=500)
+    for name, default in SIZES.items():
+        parser.add_argument(f"--{name}", type=int, default=default)
     parser.add_argument(
         "--repeats", type=int, default=3, help="timed runs after one warm-up"
     )

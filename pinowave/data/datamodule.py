@@ -310,10 +310,7 @@ class WaveDataModule(LightningDataModule):
         """
         if self._input_statistics is None:
             # the measurements only: the ground truth of the samples is not needed here
-            train = WaveSamples(
-                self.store, self.store.indices("train"), case=self.case, x_stride=self.x_stride,
-                t_stride=self.t_stride, sensor_index=self.sensor_index, ground_truth=False,
-            )
+            train = self._samples(self.store.indices("train"), ground_truth=False)
             if len(train) == 0:
                 raise DataConfigError(f"{self.path}: no samples in split 'train' to compute input statistics from")
             inputs = np.stack([train[i]["input"].numpy() for i in range(len(train))]).astype(np.float64)
@@ -406,14 +403,13 @@ class WaveDataModule(LightningDataModule):
                 indices = self.store.indices(self.predict_split)
         else:
             indices = self.store.indices(split)
+        return self._samples(indices, ground_truth=self.has_ground_truth)
+
+    def _samples(self, indices: np.ndarray, *, ground_truth: bool) -> WaveSamples:
+        """The samples of the store at ``indices`` (int64 ``(n,)``), read with this module's settings."""
         return WaveSamples(
-            self.store,
-            indices,
-            case=self.case,
-            x_stride=self.x_stride,
-            t_stride=self.t_stride,
-            sensor_index=self.sensor_index,
-            ground_truth=self.has_ground_truth,
+            self.store, indices, case=self.case, x_stride=self.x_stride, t_stride=self.t_stride,
+            sensor_index=self.sensor_index, ground_truth=ground_truth,
         )
 
     def _loader(self, dataset: WaveSamples, *, shuffle: bool) -> DataLoader:

@@ -6,53 +6,21 @@ derivatives and the free-surface residuals that the PINO loss is assembled from.
 Space-time fields are shaped ``(..., nx, nt)``; snapshots ``(..., nx)``.
 """
 
-from pinowave.physics.constants import GRAVITY, PhysicsInputError
-from pinowave.physics.dispersion import angular_frequency, group_velocity, wavenumber
-from pinowave.physics.hosm import (
-    SimulationDiverged,
-    SimulationReport,
-    SpectralFilter,
-    default_time_step,
-    simulate,
-    vertical_velocity,
-    wave_energy,
-    zakharov_rhs,
-)
-from pinowave.physics.regions import central_slices
-from pinowave.physics.residuals import fsbc_residuals, linear_potential
-from pinowave.physics.spectral import spectral_derivative, tukey_window, wavenumbers
-from pinowave.physics.spectrum import (
-    jonswap_tma,
-    linear_sea_state,
-    peak_angular_frequency,
-    peak_wavenumber,
-    significant_wave_height,
-    tma_depth_factor,
-)
+# Each module declares its public names once, in its __all__; the package re-exports them.
+from pinowave.physics import constants, dispersion, hosm, regions, residuals, spectral, spectrum
+from pinowave.physics.constants import *  # noqa: F403
+from pinowave.physics.dispersion import *  # noqa: F403
+from pinowave.physics.hosm import *  # noqa: F403
+from pinowave.physics.regions import *  # noqa: F403
+from pinowave.physics.residuals import *  # noqa: F403
+from pinowave.physics.spectral import *  # noqa: F403
+from pinowave.physics.spectrum import *  # noqa: F403
 
-__all__ = [
-    "GRAVITY",
-    "PhysicsInputError",
-    "SimulationDiverged",
-    "SimulationReport",
-    "SpectralFilter",
-    "angular_frequency",
-    "central_slices",
-    "default_time_step",
-    "fsbc_residuals",
-    "group_velocity",
-    "jonswap_tma",
-    "linear_potential",
-    "linear_sea_state",
-    "peak_angular_frequency",
-    "peak_wavenumber",
-    "significant_wave_height",
-    "simulate",
-    "spectral_derivative",
-    "tma_depth_factor",
-    "tukey_window",
-    "vertical_velocity",
-    "wave_energy",
-    "wavenumber",
-    "wavenumbers",
-]
+__all__: list[str] = []
+__all__ += constants.__all__
+__all__ += dispersion.__all__
+__all__ += hosm.__all__
+__all__ += regions.__all__
+__all__ += residuals.__all__
+__all__ += spectral.__all__
+__all__ += spectrum.__all__

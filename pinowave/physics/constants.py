@@ -2,6 +2,8 @@
 
 from pinowave.errors import PinowaveError
 
+__all__ = ["GRAVITY", "PhysicsInputError"]
+
 GRAVITY: float = 9.81
 """Gravitational acceleration g [m/s^2] used throughout pinowave (FACTS.md)."""
 

@@ -10,6 +10,8 @@ import torch
 
 from pinowave.physics.constants import GRAVITY, PhysicsInputError
 
+__all__ = ["angular_frequency", "group_velocity", "wavenumber"]
+
 _MAX_NEWTON_ITERATIONS = 60
 
 

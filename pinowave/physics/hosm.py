@@ -17,6 +17,17 @@ from pinowave.physics.constants import GRAVITY, PhysicsInputError
 from pinowave.physics.dispersion import angular_frequency
 from pinowave.physics.spectral import spectral_derivative, wavenumbers
 
+__all__ = [
+    "SimulationDiverged",
+    "SimulationReport",
+    "SpectralFilter",
+    "default_time_step",
+    "simulate",
+    "vertical_velocity",
+    "wave_energy",
+    "zakharov_rhs",
+]
+
 
 def _check_field(caller: str, name: str, value: object) -> torch.Tensor:
     if not isinstance(value, torch.Tensor) or value.dtype not in (torch.float32, torch.float64):

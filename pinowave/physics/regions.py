@@ -2,6 +2,8 @@
 
 from pinowave.physics.constants import PhysicsInputError
 
+__all__ = ["central_slices"]
+
 CENTRAL_PERCENT_X: int = 25
 """Percentage of the x axis dropped on each side (paper Sec. II.C.2: i = nx/4 ... 3nx/4)."""
 

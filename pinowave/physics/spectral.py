@@ -11,6 +11,8 @@ import torch
 
 from pinowave.physics.constants import PhysicsInputError
 
+__all__ = ["spectral_derivative", "tukey_window", "wavenumbers"]
+
 
 def _check_positive_int(caller: str, name: str, value: int) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:

@@ -14,6 +14,15 @@ import torch
 from pinowave.physics.constants import GRAVITY, PhysicsInputError
 from pinowave.physics.dispersion import angular_frequency, group_velocity, wavenumber
 
+__all__ = [
+    "jonswap_tma",
+    "linear_sea_state",
+    "peak_angular_frequency",
+    "peak_wavenumber",
+    "significant_wave_height",
+    "tma_depth_factor",
+]
+
 # Quadrature of the spectrum in u = omega_p / omega: the integrand is ~u^3 near u = 0 (the
 # omega^-5 tail) and dies as exp(-1.25 u^4) (u = 4: e^-320), so [0, 4] is the whole line. A
 # node sits at u = 1, where the peak width switches from sigma_a to sigma_b, and the spacing

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import torch
@@ -155,10 +156,7 @@ def forecast_fields(
     state: int | None = None,
     order: int = DEFAULT_FORECAST_ORDER,
     energy_fraction: float = 0.9,
-    pad_factor: float = 2.0,
-    taper_alpha: float = 0.1,
-    max_wavenumber: float | None = None,
-    time_step: float | None = None,
+    **propagation: Any,
 ) -> Forecast:
     """Forecast from reconstructed (or any) fields over a record.
 
@@ -173,7 +171,8 @@ def forecast_fields(
         state: Time index of the propagated snapshot (default :func:`state_index`).
         order: HOSM order (1: linear).
         energy_fraction: Variance fraction of the energetic band of the zone.
-        pad_factor, taper_alpha, max_wavenumber, time_step: See :func:`propagate`.
+        **propagation: The other options of :func:`propagate` (``pad_factor``, ``taper_alpha``,
+            ``max_wavenumber``, ``ramp_time``, ``time_step``), passed on unchanged.
 
     Returns:
         The :class:`Forecast` on the record's time step.
@@ -192,16 +191,7 @@ def forecast_fields(
     t_forecast = t[-1] + dt * np.arange(1, n_future + 1)
     lead = torch.as_tensor(t_forecast - t[state], dtype=eta.dtype)
     eta_f, phis_f, diverged = propagate(
-        eta[..., state],
-        phis[..., state],
-        dx=dx,
-        depth=depth,
-        t_out=lead,
-        order=order,
-        pad_factor=pad_factor,
-        taper_alpha=taper_alpha,
-        max_wavenumber=max_wavenumber,
-        time_step=time_step,
+        eta[..., state], phis[..., state], dx=dx, depth=depth, t_out=lead, order=order, **propagation
     )
     rows, columns = central_slices(nx, nt)
     central = eta[:, rows, columns].detach().cpu().numpy()

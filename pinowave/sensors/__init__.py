@@ -5,42 +5,13 @@ Pure, batched torch functions of fields shaped ``(..., nx, nt)``; they import no
 pinowave but ``physics``.
 """
 
-from pinowave.sensors.buoys import SensorInputError, buoy_indices, buoy_series
-from pinowave.sensors.cases import BUOY, CASE_NAMES, RADAR, SENSOR_CASES, CaseName, SensorCase, sensor_case
-from pinowave.sensors.radar import (
-    DEFAULT_ANTENNA_HEIGHT,
-    DEFAULT_INTERVAL,
-    RadarInstrument,
-    nominal_incidence_angle,
-    radar_image_mismatch,
-    radar_intensity,
-    radar_snapshots,
-    shadow_mask,
-    snapshot_stride,
-    surface_slope,
-    tilt_modulation,
-)
+# Each module declares its public names once, in its __all__; the package re-exports them.
+from pinowave.sensors import buoys, cases, radar
+from pinowave.sensors.buoys import *  # noqa: F403
+from pinowave.sensors.cases import *  # noqa: F403
+from pinowave.sensors.radar import *  # noqa: F403
 
-__all__ = [
-    "BUOY",
-    "CASE_NAMES",
-    "RADAR",
-    "SENSOR_CASES",
-    "CaseName",
-    "SensorCase",
-    "sensor_case",
-    "DEFAULT_ANTENNA_HEIGHT",
-    "DEFAULT_INTERVAL",
-    "RadarInstrument",
-    "SensorInputError",
-    "buoy_indices",
-    "buoy_series",
-    "nominal_incidence_angle",
-    "radar_image_mismatch",
-    "radar_intensity",
-    "radar_snapshots",
-    "shadow_mask",
-    "snapshot_stride",
-    "surface_slope",
-    "tilt_modulation",
-]
+__all__: list[str] = []
+__all__ += cases.__all__
+__all__ += buoys.__all__
+__all__ += radar.__all__

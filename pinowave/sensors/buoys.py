@@ -15,6 +15,8 @@ import torch
 from pinowave.physics.constants import PhysicsInputError
 from pinowave.physics.regions import CENTRAL_PERCENT_X
 
+__all__ = ["SensorInputError", "buoy_indices", "buoy_series"]
+
 
 class SensorInputError(PhysicsInputError):
     """Invalid argument passed to a sensor function (shape, range, type).

@@ -34,6 +34,20 @@ from pinowave.configs import FINITE, NON_NEGATIVE, POSITIVE
 from pinowave.physics.spectral import spectral_derivative
 from pinowave.sensors.buoys import SensorInputError
 
+__all__ = [
+    "DEFAULT_ANTENNA_HEIGHT",
+    "DEFAULT_INTERVAL",
+    "RadarInstrument",
+    "nominal_incidence_angle",
+    "radar_image_mismatch",
+    "radar_intensity",
+    "radar_snapshots",
+    "shadow_mask",
+    "snapshot_stride",
+    "surface_slope",
+    "tilt_modulation",
+]
+
 DEFAULT_ANTENNA_HEIGHT: float = 30.0
 """Antenna height above still water z_a [m] (our choice; the paper does not give it)."""
 
