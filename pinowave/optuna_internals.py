@@ -9,7 +9,10 @@ Optuna gives no public accessor for:
 * the parameters that ``Study.enqueue_trial`` fixed for a trial that has not suggested them
   yet (kept in the system attr ``fixed_params``), which a trial cut off early still has;
 * the database URL behind the cache that wraps an ``RDBStorage`` (``_CachedStorage._backend``),
-  which the claim lock of an SQLite storage needs.
+  which the claim lock of an SQLite storage needs;
+* the heartbeat interface (``optuna.storages._heartbeat``): Optuna gives it only to
+  ``RDBStorage`` and runs it only inside ``Study.optimize``, while pinowave's workers drive
+  trials from the queue themselves and keep studies in journal files too.
 
 Every use goes through this module, and tests/test_tuning_storage.py checks each against
 Optuna's public behaviour, so an Optuna release that changes them fails a test rather than a
@@ -18,10 +21,14 @@ study. It imports nothing of pinowave, so the study side of ``tracking/`` may us
 
 from __future__ import annotations
 
+from contextlib import AbstractContextManager
 from typing import Any
 
 import optuna
+from optuna.storages._heartbeat import BaseHeartbeat, get_heartbeat_thread
 from optuna.trial import FrozenTrial
+
+__all__ = ["BaseHeartbeat", "database_url", "distribution_contains", "heartbeat", "trial_id", "trial_parameters"]
 
 
 def trial_id(trial: optuna.Trial | FrozenTrial) -> int:
@@ -45,3 +52,9 @@ def trial_parameters(trial: FrozenTrial) -> dict[str, Any]:
 def database_url(storage: optuna.storages.BaseStorage) -> str | None:
     """The database URL of an RDB storage, cached as Optuna caches it or not; else ``None``."""
     return getattr(getattr(storage, "_backend", storage), "url", None)
+
+
+def heartbeat(storage: optuna.storages.BaseStorage, trial: optuna.Trial) -> AbstractContextManager[None]:
+    """Optuna's heartbeat thread for ``trial`` while inside (does nothing where the storage has
+    no heartbeat); what ``Study.optimize`` wraps around each objective call."""
+    return get_heartbeat_thread(trial_id(trial), storage)

@@ -547,9 +547,8 @@ def test_sweep_killed_at_a_random_point_never_reruns_a_complete_trial(world, run
     from mlflow.tracking import MlflowClient
     from optuna.trial import TrialState
 
-    from pinowave.tuning.liveness import RETRY_OF_ATTR
     from pinowave.tuning.storage import open_storage
-    from pinowave.tuning.study import final_trials
+    from pinowave.tuning.study import final_trials, rerun_history
 
     tracking = f"sqlite:///{tmp_path / 'mlflow.db'}"
     config = tiny_config(world.store, tmp_path, tracking_uri=tracking, trainer={"max_epochs": 1})
@@ -557,7 +556,7 @@ def test_sweep_killed_at_a_random_point_never_reruns_a_complete_trial(world, run
     study = tmp_path / "study.yaml"
     study.write_text(yaml.safe_dump({
         "study_name": "tiny", "base_config": "train.yaml", "search_space": {"model.width": [4, 5, 6, 7]},
-        "sampler": {"name": "grid"}, "paper_case": "A", "resilience": {"heartbeat_interval": 1, "grace_period": 30},
+        "sampler": {"name": "grid"}, "paper_case": "A", "resilience": {"heartbeat_interval": 1, "grace_period": 4},
     }))
     argv = ["sweep", "--config", study, "--storage", "studies.log"]
     delay = random.Random().uniform(0.0, 3.0)
@@ -572,7 +571,7 @@ def test_sweep_killed_at_a_random_point_never_reruns_a_complete_trial(world, run
         done = sorted(t.params["model.width"] for t in final_trials(trials))
         assert done == [4, 5, 6, 7] and all(t.state == TrialState.COMPLETE for t in final_trials(trials))
         # a trial that was COMPLETE before the kill is never trained again
-        retried = {int(t.user_attrs[RETRY_OF_ATTR]) for t in trials if RETRY_OF_ATTR in t.user_attrs}
+        retried = {number for t in trials for number in rerun_history(t)}
         assert not (retried & complete_before), (outcome.code, retried, complete_before)
         assert len(trials) - len(before) <= 4 - len(complete_before) + len(retried)
         client = MlflowClient(tracking)

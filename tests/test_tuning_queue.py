@@ -19,26 +19,19 @@ import pytest
 import yaml
 from optuna.trial import TrialState
 
+from pinowave.tracking.studies import FAILURE_KIND_ATTR, FAILURE_REASON_ATTR, failure_of
 from pinowave.tuning.errors import StudyFileError
-from pinowave.tuning.liveness import (
-    FAILURE_KIND_ATTR,
-    FAILURE_REASON_ATTR,
-    HEARTBEAT_ATTR,
-    RETRY_OF_ATTR,
-    WorkerIdentity,
-    claim,
-    death_reason,
-    reap_dead_trials,
-)
 from pinowave.tuning.objective import StudyCannotRun, TrialFailure, TrialResult
 from pinowave.tuning.report import build_report
 from pinowave.tuning.spec import load_study_spec
-from pinowave.tuning.storage import open_storage
+from pinowave.tuning.storage import HEARTBEAT_ATTR, open_storage
 from pinowave.tuning.study import (
     PARENT_RUN_ATTR,
     claim_next_trial,
+    fail_stale_trials,
     final_trials,
     open_study,
+    rerun_history,
     retry_failed_trials,
     study_progress,
 )
@@ -87,7 +80,7 @@ def journal_url(tmp_path):
 
 def open_test_study(path: Path, storage_url: str, **overrides):
     spec = load_study_spec(path, **overrides)
-    storage = open_storage(storage_url)
+    storage = open_storage(storage_url, spec.resilience)
     study = open_study(spec, storage, on_create=lambda s: s.set_user_attr(PARENT_RUN_ATTR, None))
     return spec, storage, study
 
@@ -122,21 +115,18 @@ def test_grid_runs_every_point_once_and_records_failures(tmp_path, storage_url):
 
 def test_trial_of_a_dead_worker_is_rerun(tmp_path, storage_url):
     spec, storage, study = open_test_study(study_file(tmp_path), storage_url)
-    # A worker claimed the first grid point and died (kill -9): its process is gone.
-    gone = subprocess.Popen([sys.executable, "-c", "pass"])
-    gone.wait()
-    me = WorkerIdentity.current()
-    dead = WorkerIdentity(me.host, me.boot_id, gone.pid, start_ticks=12345)
+    # A worker claimed the first grid point, beat once and died (kill -9).
     cut_off = claim_next_trial(study, storage, spec)
-    claim(storage, cut_off._trial_id, dead)
+    storage.record_heartbeat(cut_off._trial_id)
     spec.suggest(cut_off)
 
+    # The live worker runs the other points, then stays until the grace period has passed and
+    # reruns the cut-off point too.
     run_worker(study, storage, spec, objective)
     attempt = study.trials[cut_off.number]
     assert attempt.state == TrialState.FAIL
-    assert attempt.user_attrs[FAILURE_KIND_ATTR] == "interrupted"
-    assert f"worker process {gone.pid}" in attempt.user_attrs[FAILURE_REASON_ATTR]
-    (rerun,) = [t for t in study.trials if t.user_attrs.get(RETRY_OF_ATTR) == cut_off.number]
+    assert failure_of(attempt) == ("interrupted", "its worker stopped sending heartbeats")
+    (rerun,) = [t for t in study.trials if rerun_history(t) == [cut_off.number]]
     assert rerun.state == TrialState.COMPLETE and rerun.params == attempt.params
     # Every grid point exactly once among the trials that stand; the report leaves the
     # superseded attempt out.
@@ -145,17 +135,17 @@ def test_trial_of_a_dead_worker_is_rerun(tmp_path, storage_url):
     assert len(build_report(study).rows) == 6
 
 
-def test_heartbeat_decides_for_workers_on_other_machines(tmp_path, journal_url):
+def test_only_a_stale_heartbeat_fails_a_running_trial(tmp_path, journal_url):
     spec, storage, study = open_test_study(study_file(tmp_path), journal_url)
-    me = WorkerIdentity.current()
-    elsewhere = WorkerIdentity("other-host", "other-boot", 1, 1)
     trial = claim_next_trial(study, storage, spec)
-    claim(storage, trial._trial_id, elsewhere)
-    frozen = storage.get_trial(trial._trial_id)
-    assert death_reason(frozen, me, grace_period=60.0) is None  # fresh heartbeat: alive
+    storage.record_heartbeat(trial._trial_id)
+    assert fail_stale_trials(study) == []  # a fresh heartbeat: alive, on whatever machine
     storage.set_trial_system_attr(trial._trial_id, HEARTBEAT_ATTR, time.time() - 600)
-    reason = death_reason(storage.get_trial(trial._trial_id), me, grace_period=60.0)
-    assert reason is not None and reason.startswith("no heartbeat from its worker for 6")
+    (stale,) = fail_stale_trials(study)
+    assert stale.number == trial.number and failure_of(stale)[0] == "interrupted"
+    (rerun,) = [t for t in study.get_trials(states=(TrialState.WAITING,)) if rerun_history(t)]
+    assert rerun_history(rerun) == [trial.number] and rerun.user_attrs == {}
+    assert fail_stale_trials(study) == []  # failed once, rerun once
 
 
 def test_heartbeat_keeps_a_long_trial_alive(tmp_path, journal_url):
@@ -206,18 +196,14 @@ def test_cut_off_trials_are_rerun_at_most_max_retries_times(tmp_path, journal_ur
         resilience={"heartbeat_interval": 0.1, "grace_period": 0.2, "max_retries": 1},
     )
     spec, storage, study = open_test_study(path, journal_url)
-    elsewhere = WorkerIdentity("other-host", "other-boot", 1, 1)
     for _ in range(2):  # the first point is cut off twice by a worker that stops beating
         trial = claim_next_trial(study, storage, spec)
-        claim(storage, trial._trial_id, elsewhere)
         spec.suggest(trial)
         storage.set_trial_system_attr(trial._trial_id, HEARTBEAT_ATTR, time.time() - 10)
-        assert reap_dead_trials(study, storage, WorkerIdentity.current(), spec.resilience) == [
-            trial.number
-        ]
+        assert [t.number for t in fail_stale_trials(study)] == [trial.number]
     # One rerun, then no more: the point ends failed, and the one-point grid is done.
     assert [t.state for t in study.trials] == [TrialState.FAIL, TrialState.FAIL]
-    assert study.trials[1].user_attrs[RETRY_OF_ATTR] == 0
+    assert rerun_history(study.trials[1]) == [0]
     assert study_progress(study, storage, spec).complete
     assert run_worker(study, storage, spec, objective).trials == []
 

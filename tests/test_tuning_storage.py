@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import socket
+import time
 from pathlib import Path
 
 import optuna
 import pytest
+from optuna.trial import TrialState
 
 from pinowave.tuning.errors import StorageError
 from pinowave.tuning.storage import (
@@ -131,3 +133,28 @@ def test_the_database_behind_a_cached_rdb_storage_is_found(tmp_path):
     url = f"sqlite:///{tmp_path / 'optuna.db'}"
     assert database_url(open_storage(url)) == url  # the storage SQLite's claim lock sits beside
     assert database_url(open_storage(str(tmp_path / "journal.log"))) is None
+
+
+@pytest.mark.parametrize("kind", ["journal", "sqlite"])
+def test_optunas_heartbeat_fails_a_trial_only_once_it_stops_beating(tmp_path, kind):
+    import warnings
+
+    from pinowave.optuna_internals import BaseHeartbeat, heartbeat
+    from pinowave.tuning.spec import ResilienceSpec
+
+    url = str(tmp_path / "studies.log") if kind == "journal" else f"sqlite:///{tmp_path / 'optuna.db'}"
+    storage = open_storage(url, ResilienceSpec(heartbeat_interval=0.1, grace_period=1.0, max_retries=0))
+    assert isinstance(storage, BaseHeartbeat) and storage.get_heartbeat_interval() == 0.1
+    assert not isinstance(open_storage(url), BaseHeartbeat) or open_storage(url).get_heartbeat_interval() is None
+    study = optuna.create_study(storage=storage)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        trial = study.ask()
+        with heartbeat(storage, trial):
+            time.sleep(1.5)  # longer than the grace period, but beating all along
+            optuna.storages.fail_stale_trials(study)
+            assert study.trials[0].state == TrialState.RUNNING
+        time.sleep(2.1)  # SQLite's clock has whole seconds
+        optuna.storages.fail_stale_trials(study)
+    assert study.trials[0].state == TrialState.FAIL
+    assert len(study.trials) == 1  # max_retries 0: no rerun queued

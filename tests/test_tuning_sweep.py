@@ -22,9 +22,9 @@ from mlflow.tracking import MlflowClient
 from optuna.trial import TrialState
 
 from pinowave.cli import main
-from pinowave.tuning.liveness import FAILURE_KIND_ATTR, FAILURE_REASON_ATTR, RETRY_OF_ATTR
-from pinowave.tuning.storage import open_storage
-from pinowave.tuning.study import PARENT_RUN_ATTR, final_trials
+from pinowave.tracking.studies import FAILURE_KIND_ATTR, FAILURE_REASON_ATTR, failure_of
+from pinowave.tuning.storage import HEARTBEAT_ATTR, open_storage
+from pinowave.tuning.study import PARENT_RUN_ATTR, final_trials, rerun_history
 
 MODES_TOO_LARGE = 64  # 2 * 64 > 32 + 4 (padding): the PINO refuses it
 
@@ -56,7 +56,7 @@ def write_study(folder: Path, search_space: dict, **changes) -> Path:
         "search_space": search_space,
         "sampler": {"name": "grid"},
         "paper_case": "A",
-        "resilience": {"heartbeat_interval": 1, "grace_period": 30},
+        "resilience": {"heartbeat_interval": 1, "grace_period": 4},
         **changes,
     }
     path = folder / "study.yaml"
@@ -244,7 +244,7 @@ def test_killed_study_resumes_and_completes_the_grid_without_repeats(project):
                 len(trials) > 1
                 and trials[0].state == TrialState.COMPLETE
                 and trials[1].state == TrialState.RUNNING
-                and "worker" in trials[1].user_attrs
+                and HEARTBEAT_ATTR in trials[1].system_attrs  # its worker is past the claim
             )
 
         _wait_for(second_trial_running)
@@ -255,10 +255,8 @@ def test_killed_study_resumes_and_completes_the_grid_without_repeats(project):
     assert main(["sweep", "--config", str(study_file), "--storage", "studies.log"]) == 0
     study = load(project)
     cut_off = study.trials[1]
-    assert (
-        cut_off.state == TrialState.FAIL and cut_off.user_attrs[FAILURE_KIND_ATTR] == "interrupted"
-    )
-    reruns = [t.user_attrs[RETRY_OF_ATTR] for t in study.trials if RETRY_OF_ATTR in t.user_attrs]
+    assert cut_off.state == TrialState.FAIL and failure_of(cut_off)[0] == "interrupted"
+    reruns = [number for t in study.trials for number in rerun_history(t)]
     assert reruns == [1]  # only the cut-off trial ran again; trial 0 was not repeated
     done = [tuple(t.params.values()) for t in final_trials(study.trials)]
     assert sorted(done) == [(1, 4), (1, 6), (2, 4), (2, 6)]

@@ -45,6 +45,14 @@ FAILURE_KIND_ATTR = "failure_kind"  # config | out_of_memory | diverged | interr
 FAILURE_REASON_ATTR = "failure_reason"  # one line
 N_WEIGHTS = "n_weights"
 
+
+def failure_of(trial: FrozenTrial) -> tuple[str, str]:
+    """(kind, one-line reason) of a failed trial. Workers record both before they fail a trial;
+    a trial without them was failed by Optuna's heartbeat check on behalf of a dead worker."""
+    if FAILURE_KIND_ATTR not in trial.user_attrs:
+        return "interrupted", "its worker stopped sending heartbeats"
+    return trial.user_attrs[FAILURE_KIND_ATTR], trial.user_attrs.get(FAILURE_REASON_ATTR, "")
+
 STUDY_TAG = "optuna.study_name"
 TRIAL_TAG = "optuna.trial_number"
 STATE_TAG = "optuna.trial_state"
@@ -194,10 +202,8 @@ class StudyRuns:
         )
         tags = {STATE_TAG: trial.state.name}
         if trial.state == TrialState.FAIL:
-            kind = trial.user_attrs.get(FAILURE_KIND_ATTR, "error")
-            tags["failure_reason"] = f"{kind}: {trial.user_attrs.get(FAILURE_REASON_ATTR, '')}"[
-                :5000
-            ]
+            kind, reason = failure_of(trial)
+            tags["failure_reason"] = f"{kind}: {reason}"[:5000]
         if child is None:
             child = self._create_child(parent_run_id, study.study_name, trial)
         else:

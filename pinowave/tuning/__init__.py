@@ -4,9 +4,8 @@ See ``docs/tuning.md``. The command line is :mod:`pinowave.tuning.cli` (``pinowa
 ``pinowave sweep-report``); the layers below it, from the study file to the table:
 
 - :mod:`~pinowave.tuning.spec`: study files parsed into a checked :class:`StudySpec`;
-- :mod:`~pinowave.tuning.storage`: journal file or database storages;
-- :mod:`~pinowave.tuning.study`: creating/joining a study, its trial queue and budget;
-- :mod:`~pinowave.tuning.liveness`: heartbeats, dead workers, reruns;
+- :mod:`~pinowave.tuning.storage`: journal file or database storages, with Optuna's heartbeat;
+- :mod:`~pinowave.tuning.study`: creating/joining a study, its trial queue, budget and reruns;
 - :mod:`~pinowave.tuning.worker`: the trial loop of one worker process;
 - :mod:`~pinowave.tuning.training`: checks against the training config, the objective;
 - :mod:`~pinowave.tuning.report`: the study as paper Table A1, with the paper's numbers.

@@ -156,7 +156,7 @@ def open_session(args: SweepOptions) -> Session:
     if not is_database_url(storage_url):
         # Workers and the tags of the MLflow parent run must find it from any folder.
         storage_url = str(Path(storage_url).resolve())
-    storage = open_storage(storage_url)
+    storage = open_storage(storage_url, spec.resilience)
     runs = None
     if settings.tracking_uri is not None:
         runs = StudyRuns(absolute_tracking_uri(settings.tracking_uri), settings.experiment_name)

@@ -29,7 +29,7 @@ import optuna
 from optuna.trial import FrozenTrial, TrialState
 
 from pinowave.optuna_internals import trial_parameters
-from pinowave.tracking.studies import FAILURE_KIND_ATTR, FAILURE_REASON_ATTR, N_WEIGHTS
+from pinowave.tracking.studies import N_WEIGHTS, failure_of
 from pinowave.tuning.errors import TuningError
 from pinowave.tuning.spec import ParameterSpec
 from pinowave.tuning.study import final_trials, stored_spec
@@ -210,8 +210,7 @@ def _row(
     results.update({name: trial.user_attrs[name] for name in TEST_METRICS if trial.user_attrs.get(name) is not None})
     kind, reason = "", ""
     if trial.state == TrialState.FAIL:
-        kind = trial.user_attrs.get(FAILURE_KIND_ATTR, "error")
-        reason = trial.user_attrs.get(FAILURE_REASON_ATTR, "")
+        kind, reason = failure_of(trial)
     elif trial.state == TrialState.PRUNED:
         kind, reason = "pruned", trial.user_attrs.get("pruned", "")
     match = None

@@ -193,7 +193,8 @@ class BudgetSpec:
 
 @dataclass(frozen=True)
 class ResilienceSpec:
-    """How dead workers are detected and their trials rerun (see :mod:`pinowave.tuning.liveness`).
+    """How dead workers are detected and their trials rerun (Optuna's heartbeat, see
+    :mod:`pinowave.tuning.storage`).
 
     Attributes:
         heartbeat_interval: seconds between two heartbeats of a running trial.

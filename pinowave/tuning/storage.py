@@ -9,21 +9,36 @@
   :class:`optuna.storages.RDBStorage`; a server database is what workers on several machines
   should share.
 
+Opened for a sweep (with the study file's ``resilience``), both kinds keep Optuna's heartbeat:
+a running trial whose worker has not beaten for ``grace_period`` seconds is failed by the next
+worker that looks (:func:`optuna.storages.fail_stale_trials`) and queued again by Optuna's
+:class:`~optuna.storages.RetryHeartbeatStaleTrialCallback`, at most ``max_retries`` times.
+Optuna implements the heartbeat for ``RDBStorage`` only; :class:`HeartbeatJournalStorage`
+adds it to journal files through the same interface.
+
 ``optuna-dashboard <path-or-url>`` opens the same storage (a path to an existing non-SQLite
 file is read as a journal by the dashboard).
 """
 
 from __future__ import annotations
 
+import functools
 import re
 import time
+import warnings
+from collections.abc import Callable
 from pathlib import Path
 from urllib.parse import unquote, urlsplit
 
 import optuna
+from optuna.exceptions import ExperimentalWarning, UpdateFinishedTrialError
+from optuna.trial import FrozenTrial, TrialState
 
 from pinowave.errors import first_line
+from pinowave.optuna_internals import BaseHeartbeat, trial_id
 from pinowave.tuning.errors import StorageError
+from pinowave.tuning.spec import ResilienceSpec
+from pinowave.tuning.study import requeue
 
 DEFAULT_JOURNAL_NAME = "optuna-journal.log"
 _SQLITE_HEADER = b"SQLite format 3\x00"
@@ -32,6 +47,57 @@ _CONNECT_TIMEOUT_S = 10
 # SQLite serialises writers; a waiting worker should wait, not fail with "database is locked".
 _SQLITE_BUSY_TIMEOUT_S = 60
 _CREATE_ATTEMPTS = 5
+HEARTBEAT_ATTR = "pinowave:heartbeat"  # journal trials' system attr: time.time() of the last beat
+
+StaleTrialCallback = Callable[[optuna.Study, FrozenTrial], None]
+
+
+class HeartbeatJournalStorage(optuna.storages.JournalStorage, BaseHeartbeat):
+    """A journal file storage with Optuna's heartbeat, as ``RDBStorage`` has it.
+
+    A beat is the trial's system attr :data:`HEARTBEAT_ATTR` (wall-clock time, so workers that
+    share a journal over a network file system need synchronised clocks). Failing stale trials
+    and calling ``on_stale`` for each is then Optuna's own :func:`~optuna.storages.fail_stale_trials`.
+
+    Args:
+        backend: the journal file.
+        heartbeat_interval: seconds between two beats of a running trial.
+        grace_period: a running trial without a beat for this long is stale.
+        on_stale: called with each trial failed as stale (Optuna's retry callback).
+    """
+
+    def __init__(
+        self,
+        backend: optuna.storages.journal.JournalFileBackend,
+        heartbeat_interval: float,
+        grace_period: float,
+        on_stale: StaleTrialCallback | None = None,
+    ):
+        super().__init__(backend)
+        self._heartbeat_interval = heartbeat_interval
+        self._grace_period = grace_period
+        self._on_stale = on_stale
+
+    def record_heartbeat(self, trial_id: int) -> None:
+        try:
+            self.set_trial_system_attr(trial_id, HEARTBEAT_ATTR, time.time())
+        except UpdateFinishedTrialError:
+            pass  # another worker declared the trial dead; its rerun's result will stand
+
+    def _get_stale_trial_ids(self, study_id: int) -> list[int]:
+        now, stale = time.time(), []
+        for trial in self.get_all_trials(study_id, deepcopy=False, states=(TrialState.RUNNING,)):
+            # A worker killed before its first beat leaves only the trial's start time.
+            started = trial.datetime_start.timestamp() if trial.datetime_start else now
+            if now - trial.system_attrs.get(HEARTBEAT_ATTR, started) > self._grace_period:
+                stale.append(trial_id(trial))
+        return stale
+
+    def get_heartbeat_interval(self) -> float:
+        return self._heartbeat_interval
+
+    def get_heartbeat_stale_trial_callback(self) -> StaleTrialCallback | None:
+        return self._on_stale
 
 
 def is_database_url(storage: str) -> bool:
@@ -69,11 +135,13 @@ def default_storage(tracking_uri: str, cwd: Path | None = None) -> str:
     return str(folder / DEFAULT_JOURNAL_NAME)
 
 
-def open_storage(storage: str) -> optuna.storages.BaseStorage:
+def open_storage(storage: str, resilience: ResilienceSpec | None = None) -> optuna.storages.BaseStorage:
     """Open (and create if needed) a study storage.
 
     Args:
         storage: a journal file path or a database URL.
+        resilience: the heartbeat and retry settings of the workers (``None``: no heartbeat,
+            e.g. to read a study for its report).
 
     Returns:
         The storage object that :func:`optuna.create_study` and :func:`optuna.load_study`
@@ -82,12 +150,19 @@ def open_storage(storage: str) -> optuna.storages.BaseStorage:
     Raises:
         StorageError: the file cannot be written or the database cannot be reached.
     """
+    heartbeat = {}
+    if resilience is not None:
+        heartbeat = {
+            "heartbeat_interval": resilience.heartbeat_interval,
+            "grace_period": resilience.grace_period,
+            "on_stale": functools.partial(requeue, max_retries=resilience.max_retries),
+        }
     if is_database_url(storage):
-        return _open_database(storage)
-    return _open_journal(Path(storage))
+        return _open_database(storage, heartbeat)
+    return _open_journal(Path(storage), heartbeat)
 
 
-def _open_journal(path: Path) -> optuna.storages.JournalStorage:
+def _open_journal(path: Path, heartbeat: dict) -> optuna.storages.JournalStorage:
     if path.is_dir():
         raise StorageError(f"storage {path}: is a directory, expected a journal file path")
     if not path.parent.is_dir():
@@ -100,6 +175,8 @@ def _open_journal(path: Path) -> optuna.storages.JournalStorage:
                 )
     try:
         backend = optuna.storages.journal.JournalFileBackend(str(path))
+        if heartbeat:
+            return HeartbeatJournalStorage(backend, **heartbeat)
         return optuna.storages.JournalStorage(backend)
     except OSError as error:
         raise StorageError(f"storage {path}: cannot open journal file ({error.strerror})") from None
@@ -108,7 +185,7 @@ def _open_journal(path: Path) -> optuna.storages.JournalStorage:
         raise StorageError(f"storage {path}: not an Optuna journal file ({error})") from None
 
 
-def _open_database(url: str) -> optuna.storages.BaseStorage:
+def _open_database(url: str, heartbeat: dict) -> optuna.storages.BaseStorage:
     import sqlalchemy.exc
 
     dialect = url.split("://", 1)[0].split("+", 1)[0].lower()
@@ -122,7 +199,15 @@ def _open_database(url: str) -> optuna.storages.BaseStorage:
         connect_args["connect_timeout"] = _CONNECT_TIMEOUT_S
     for attempt in range(_CREATE_ATTEMPTS):
         try:
-            rdb = optuna.storages.RDBStorage(url, engine_kwargs={"connect_args": connect_args})
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", ExperimentalWarning)  # the heartbeat is "experimental"
+                rdb = optuna.storages.RDBStorage(
+                    url,
+                    engine_kwargs={"connect_args": connect_args},
+                    heartbeat_interval=heartbeat.get("heartbeat_interval"),
+                    grace_period=heartbeat.get("grace_period"),
+                    heartbeat_stale_trial_callback=heartbeat.get("on_stale"),
+                )
             break
         except (sqlalchemy.exc.OperationalError, sqlalchemy.exc.IntegrityError) as error:
             # Two workers opening a new database at once both create its tables (and stamp
@@ -140,7 +225,7 @@ def _open_database(url: str) -> optuna.storages.BaseStorage:
                 f"storage {redact(url)}: cannot connect ({_reason(error)})"
             ) from None
     # The same wrapping optuna.create_study applies to an RDBStorage, done once here so that the
-    # study and the worker's own queue and liveness queries share one cache.
+    # study and the worker's own queue queries share one cache.
     return optuna.storages.get_storage(rdb)
 
 

@@ -20,19 +20,22 @@ distributed grid; see its documentation.)
 from __future__ import annotations
 
 import contextlib
+import copy
 import fcntl
 import time
+import warnings
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import optuna
-from optuna.exceptions import DuplicatedStudyError, UpdateFinishedTrialError
+from optuna.exceptions import DuplicatedStudyError, ExperimentalWarning, UpdateFinishedTrialError
+from optuna.storages import RetryHeartbeatStaleTrialCallback
 from optuna.trial import FrozenTrial, TrialState
 
-from pinowave.optuna_internals import database_url, trial_id, trial_parameters
+from pinowave.optuna_internals import database_url, trial_id
+from pinowave.tracking.studies import FAILURE_KIND_ATTR, FAILURE_REASON_ATTR
 from pinowave.tuning.errors import StorageError, StudyFileError
-from pinowave.tuning.liveness import FAILURE_KIND_ATTR, RETRY_OF_ATTR, enqueue_rerun
 from pinowave.tuning.spec import PRUNERS, SAMPLERS, StudySpec
 
 SPEC_ATTR = "pinowave_spec"  # study user attr: StudySpec.to_dict() of the creating study file
@@ -153,14 +156,58 @@ def study_id(study: optuna.Study, storage: optuna.storages.BaseStorage) -> int:
     return storage.get_study_id_from_name(study.study_name)
 
 
+def rerun_history(trial: FrozenTrial) -> list[int]:
+    """Numbers of the earlier attempts that ``trial`` reruns, oldest first (empty for a first
+    attempt), as Optuna's retry callback records them."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ExperimentalWarning)
+        return RetryHeartbeatStaleTrialCallback.retry_history(trial)
+
+
+def requeue(study: optuna.Study, trial: FrozenTrial, max_retries: int | None = None) -> None:
+    """Queue a rerun of a failed trial with its parameters (Optuna's retry callback).
+
+    Args:
+        max_retries: queue nothing once the trial's parameters were tried this many times more;
+            ``None``: always (a trial stopped by the user is not to blame).
+    """
+    rerun = copy.deepcopy(trial)
+    rerun.user_attrs = {}  # the rerun starts clean: no failure reason or results of the attempt
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ExperimentalWarning)
+        RetryHeartbeatStaleTrialCallback(max_retry=max_retries)(study, rerun)
+
+
+def fail_and_requeue(study: optuna.Study, storage: optuna.storages.BaseStorage, trial: optuna.Trial, reason: str) -> None:
+    """Mark a trial cut off by the user or its environment ``FAIL`` (interrupted) and rerun it."""
+    try:
+        # The attrs must land while the trial is still RUNNING (finished trials are read-only).
+        trial.set_user_attr(FAILURE_KIND_ATTR, "interrupted")
+        trial.set_user_attr(FAILURE_REASON_ATTR, reason)
+        storage.set_trial_state_values(trial_id(trial), TrialState.FAIL)
+    except UpdateFinishedTrialError:
+        return  # declared dead by another worker meanwhile, which queued the rerun
+    requeue(study, storage.get_trial(trial_id(trial)))
+
+
+def fail_stale_trials(study: optuna.Study) -> list[FrozenTrial]:
+    """Fail (and, through the storage's callback, rerun) the running trials whose worker stopped
+    beating; returns the trials this call failed."""
+    running = {t.number for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))}
+    if not running:
+        return []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ExperimentalWarning)
+        optuna.storages.fail_stale_trials(study)
+    # Workers record a failure kind before they fail a trial themselves; Optuna's does not.
+    failed = study.get_trials(deepcopy=False, states=(TrialState.FAIL,))
+    return [t for t in failed if t.number in running and FAILURE_KIND_ATTR not in t.user_attrs]
+
+
 def superseded_numbers(trials: list[FrozenTrial]) -> set[int]:
-    """Numbers of the trials that a rerun replaces (interrupted ones, and failed ones queued
-    again by ``--retry_failed``)."""
-    numbers = {t.user_attrs[RETRY_OF_ATTR] for t in trials if RETRY_OF_ATTR in t.user_attrs}
-    for trial in trials:
-        if trial.user_attrs.get(FAILURE_KIND_ATTR) == "interrupted" and not trial_parameters(trial):
-            numbers.add(trial.number)  # cut off before it had parameters: nothing to show
-    return numbers
+    """Numbers of the trials that a rerun replaces (cut-off ones, and failed ones queued again
+    by ``--retry_failed``)."""
+    return {number for trial in trials for number in rerun_history(trial)}
 
 
 def final_trials(trials: list[FrozenTrial]) -> list[FrozenTrial]:
@@ -198,7 +245,10 @@ def claim_next_trial(
                 continue
         if spec.sampler.is_grid:
             return None
-        return study.ask()
+        with warnings.catch_warnings():
+            # "Heartbeat ... supposed to be used with Study.optimize": run_trial keeps it beating.
+            warnings.simplefilter("ignore", UserWarning)
+            return study.ask()
 
 
 def _sqlite_database(storage: optuna.storages.BaseStorage) -> str | None:
@@ -270,7 +320,10 @@ def retry_failed_trials(study: optuna.Study, storage: optuna.storages.BaseStorag
         The numbers of the failed trials that were queued again.
     """
     trials = final_trials(storage.get_all_trials(study_id(study, storage)))
-    return [t.number for t in trials if t.state == TrialState.FAIL and enqueue_rerun(study, t)]
+    failed = [t for t in trials if t.state == TrialState.FAIL]
+    for trial in failed:
+        requeue(study, trial)
+    return [t.number for t in failed]
 
 
 def stored_spec(study: optuna.Study) -> Mapping[str, Any]:

@@ -4,9 +4,11 @@ Any number of workers, on one machine (``pinowave sweep --workers N``) or on sev
 ``pinowave sweep`` command with the same ``--storage`` and study name in another shell), work on
 one study. Each worker, until the budget or ``--timeout`` is spent:
 
-1. reaps the trials of dead workers (:mod:`pinowave.tuning.liveness`), re-queueing them;
+1. fails the trials of dead workers, whose heartbeat stopped, and queues them again (Optuna's
+   heartbeat and retry callback, see :mod:`pinowave.tuning.storage`);
 2. claims the next trial (:func:`pinowave.tuning.study.claim_next_trial`);
-3. runs it under a heartbeat and records its outcome (value, results, or failure and reason);
+3. runs it under Optuna's heartbeat and records its outcome (value, results, or failure and
+   reason);
 4. if nothing can be claimed while others still run trials, waits and looks again, so that it
    can rerun a trial whose worker dies; it stops when no trial runs and none can be claimed.
 
@@ -17,7 +19,9 @@ as ``pinowave sweep``), which calls :func:`run_worker`.
 from __future__ import annotations
 
 import logging
+import os
 import signal
+import socket
 import threading
 import time
 import traceback
@@ -31,16 +35,8 @@ from optuna.exceptions import UpdateFinishedTrialError
 from optuna.trial import TrialState
 
 from pinowave.errors import first_line
-from pinowave.optuna_internals import trial_id
-from pinowave.tuning.liveness import (
-    FAILURE_KIND_ATTR,
-    FAILURE_REASON_ATTR,
-    Heartbeat,
-    WorkerIdentity,
-    claim,
-    fail_and_requeue,
-    reap_dead_trials,
-)
+from pinowave.optuna_internals import heartbeat, trial_id
+from pinowave.tracking.studies import FAILURE_KIND_ATTR, FAILURE_REASON_ATTR
 from pinowave.tuning.objective import (
     Objective,
     StudyCannotRun,
@@ -49,9 +45,10 @@ from pinowave.tuning.objective import (
     TrialResult,
 )
 from pinowave.tuning.spec import StudySpec
-from pinowave.tuning.study import claim_next_trial, study_progress
+from pinowave.tuning.study import claim_next_trial, fail_and_requeue, fail_stale_trials, study_progress
 
 log = logging.getLogger("pinowave.tuning")
+WORKER_ATTR = "worker"  # trial user attr: "host:pid" of the process that ran it
 
 # Called after each trial is told, with the study and the frozen trial (MLflow bookkeeping).
 TrialHook = Callable[[optuna.Study, optuna.trial.FrozenTrial, TrialResult | None], None]
@@ -78,7 +75,6 @@ def run_worker(
     parent_run_id: str | None = None,
     after_trial: TrialHook | None = None,
     timeout: float | None = None,
-    identity: WorkerIdentity | None = None,
 ) -> WorkerSummary:
     """Run trials of ``study`` until the budget is spent, the queue is empty or time is up.
 
@@ -90,7 +86,6 @@ def run_worker(
         parent_run_id: MLflow parent run, handed to the objective.
         after_trial: called after each trial has been recorded.
         timeout: seconds after which no new trial is started (``spec.timeout`` if ``None``).
-        identity: this process (tests may pass another).
 
     Raises:
         UnexpectedTrialError: a trial failed for an unknown reason; it is recorded as failed,
@@ -98,18 +93,15 @@ def run_worker(
         StudyCannotRun: no trial can run (e.g. the data is missing); the trial is queued again.
         KeyboardInterrupt: Ctrl-C or SIGTERM; the running trial is queued again first.
     """
-    identity = identity or WorkerIdentity.current()
     timeout = spec.timeout if timeout is None else timeout
     deadline = None if timeout is None else time.monotonic() + timeout
     summary = WorkerSummary()
     while deadline is None or time.monotonic() < deadline:
-        reaped = reap_dead_trials(study, storage, identity, spec.resilience)
+        reaped = fail_stale_trials(study)
         if reaped:
-            log.warning("trials %s had lost their worker; queued again", reaped)
-            if after_trial is not None:  # their MLflow runs, left RUNNING by the dead worker, become FAILED
-                by_number = {t.number: t for t in study.get_trials(deepcopy=False)}
-                for number in reaped:
-                    after_trial(study, by_number[number], None)
+            log.warning("trials %s had lost their worker; queued again", [t.number for t in reaped])
+            for stale in reaped if after_trial is not None else ():
+                after_trial(study, stale, None)  # its MLflow run, left RUNNING, becomes FAILED
         trial = claim_next_trial(study, storage, spec)
         if trial is None:
             if study_progress(study, storage, spec).running == 0:
@@ -117,9 +109,7 @@ def run_worker(
             # Others still train; stay to rerun their trial should their worker die.
             time.sleep(spec.resilience.heartbeat_interval)
             continue
-        state = run_trial(
-            study, storage, spec, trial, objective, identity, parent_run_id, after_trial
-        )
+        state = run_trial(study, storage, spec, trial, objective, parent_run_id, after_trial)
         summary.trials.append(trial.number)
         summary.states[trial.number] = state.name
     return summary
@@ -131,22 +121,19 @@ def run_trial(
     spec: StudySpec,
     trial: optuna.Trial,
     objective: Objective,
-    identity: WorkerIdentity,
     parent_run_id: str | None = None,
     after_trial: TrialHook | None = None,
 ) -> TrialState:
     """Run one claimed trial and record its outcome; returns the state it was told."""
-    claim(storage, trial_id(trial), identity)
-    params = spec.suggest(trial)
-    log.info(
-        "trial %d: %s", trial.number, " ".join(spec.trial_overrides(params)[len(spec.overrides) :])
-    )
-    context = TrialContext(spec=spec, params=params, parent_run_id=parent_run_id)
     result: TrialResult | None = None
     unexpected: str | None = None
     handlers = _current_handlers()
     try:
-        with Heartbeat(storage, trial_id(trial), spec.resilience.heartbeat_interval):
+        with heartbeat(storage, trial):
+            trial.set_user_attr(WORKER_ATTR, f"{socket.gethostname()}:{os.getpid()}")
+            params = spec.suggest(trial)
+            log.info("trial %d: %s", trial.number, " ".join(spec.trial_overrides(params)[len(spec.overrides) :]))
+            context = TrialContext(spec=spec, params=params, parent_run_id=parent_run_id)
             result = objective(trial, context)
     except optuna.TrialPruned as pruned:
         state = _tell(study, trial, TrialState.PRUNED, attrs={"pruned": str(pruned)})
@@ -159,16 +146,14 @@ def run_trial(
         log.warning("trial %d failed (%s): %s", trial.number, failure.kind, failure.reason)
         state = _tell(study, trial, TrialState.FAIL, attrs=attrs)
     except StudyCannotRun as error:
-        fail_and_requeue(study, storage, storage.get_trial(trial_id(trial)), str(error), None)
+        fail_and_requeue(study, storage, trial, str(error))
         raise
     except (KeyboardInterrupt, SystemExit):
         # Lightning turns Ctrl-C during fit into SystemExit(1) (and leaves SIGINT ignored);
         # either way the trial was cut off by the user, not by its configuration: queue it
         # again, with a second Ctrl-C or SIGTERM unable to cut that short, then stop.
         with _signals_ignored(handlers):
-            fail_and_requeue(
-                study, storage, storage.get_trial(trial_id(trial)), "stopped by the user", None
-            )
+            fail_and_requeue(study, storage, trial, "stopped by the user")
         raise KeyboardInterrupt from None
     except Exception as error:  # noqa: BLE001 - recorded, then re-raised below
         reason = f"{type(error).__name__}: {first_line(str(error))}"
