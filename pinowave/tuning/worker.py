@@ -96,6 +96,7 @@ def run_worker(
     timeout = spec.timeout if timeout is None else timeout
     deadline = None if timeout is None else time.monotonic() + timeout
     summary = WorkerSummary()
+    waiting_said = False
     while deadline is None or time.monotonic() < deadline:
         reaped = fail_stale_trials(study)
         if reaped:
@@ -104,9 +105,17 @@ def run_worker(
                 after_trial(study, stale, None)  # its MLflow run, left RUNNING, becomes FAILED
         trial = claim_next_trial(study, storage, spec)
         if trial is None:
-            if study_progress(study, storage, spec).running == 0:
+            running = study_progress(study, storage, spec).running
+            if running == 0:
                 break  # done, or the budget is spent (queued grid points may remain)
-            # Others still train; stay to rerun their trial should their worker die.
+            if not waiting_said:  # after a kill -9 this wait is the grace period: say why
+                log.info(
+                    "nothing to claim while %d trials run elsewhere; waiting to rerun any whose worker stops "
+                    "beating for %g s",
+                    running,
+                    spec.resilience.grace_period,
+                )
+                waiting_said = True
             time.sleep(spec.resilience.heartbeat_interval)
             continue
         state = run_trial(study, storage, spec, trial, objective, parent_run_id, after_trial)
