@@ -145,6 +145,7 @@ def test_only_a_stale_heartbeat_fails_a_running_trial(tmp_path, journal_url):
     assert stale.number == trial.number and failure_of(stale)[0] == "interrupted"
     (rerun,) = [t for t in study.get_trials(states=(TrialState.WAITING,)) if rerun_history(t)]
     assert rerun_history(rerun) == [trial.number] and rerun.user_attrs == {}
+    assert HEARTBEAT_ATTR not in rerun.system_attrs  # else claimed, it would be stale at once
     assert fail_stale_trials(study) == []  # failed once, rerun once
 
 

@@ -38,7 +38,7 @@ from pinowave.errors import first_line
 from pinowave.optuna_internals import BaseHeartbeat, trial_id
 from pinowave.tuning.errors import StorageError
 from pinowave.tuning.spec import ResilienceSpec
-from pinowave.tuning.study import requeue
+from pinowave.tuning.study import HEARTBEAT_ATTR, requeue
 
 DEFAULT_JOURNAL_NAME = "optuna-journal.log"
 _SQLITE_HEADER = b"SQLite format 3\x00"
@@ -47,7 +47,6 @@ _CONNECT_TIMEOUT_S = 10
 # SQLite serialises writers; a waiting worker should wait, not fail with "database is locked".
 _SQLITE_BUSY_TIMEOUT_S = 60
 _CREATE_ATTEMPTS = 5
-HEARTBEAT_ATTR = "pinowave:heartbeat"  # journal trials' system attr: time.time() of the last beat
 
 StaleTrialCallback = Callable[[optuna.Study, FrozenTrial], None]
 

@@ -41,6 +41,7 @@ from pinowave.tuning.spec import PRUNERS, SAMPLERS, StudySpec
 SPEC_ATTR = "pinowave_spec"  # study user attr: StudySpec.to_dict() of the creating study file
 PARENT_RUN_ATTR = "mlflow_parent_run_id"  # study user attr: the MLflow run of the whole study
 TRACKING_URI_ATTR = "mlflow_tracking_uri"  # study user attr: where the parent run lives
+HEARTBEAT_ATTR = "pinowave:heartbeat"  # journal trials' system attr: time.time() of the last beat
 SETUP_ATTR = "pinowave_setup_complete"  # study user attr: True once the creator is done
 # How long a joining worker waits for the creator to finish the setup before doing it itself
 # (the creator only writes a few records, so only a dead creator takes this long).
@@ -172,7 +173,10 @@ def requeue(study: optuna.Study, trial: FrozenTrial, max_retries: int | None = N
             ``None``: always (a trial stopped by the user is not to blame).
     """
     rerun = copy.deepcopy(trial)
-    rerun.user_attrs = {}  # the rerun starts clean: no failure reason or results of the attempt
+    # The rerun starts clean: no failure reason or results of the attempt, and no heartbeat of
+    # the dead worker (Optuna's callback copies the system attrs), which would make it stale at once.
+    rerun.user_attrs = {}
+    rerun.system_attrs = {k: v for k, v in trial.system_attrs.items() if k != HEARTBEAT_ATTR}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ExperimentalWarning)
         RetryHeartbeatStaleTrialCallback(max_retry=max_retries)(study, rerun)
