@@ -149,6 +149,15 @@ def test_only_a_stale_heartbeat_fails_a_running_trial(tmp_path, journal_url):
     assert fail_stale_trials(study) == []  # failed once, rerun once
 
 
+def test_a_worker_killed_before_its_first_beat_is_judged_by_the_trial_start(tmp_path, journal_url):
+    path = study_file(tmp_path, resilience={"heartbeat_interval": 0.1, "grace_period": 0.3})
+    spec, storage, study = open_test_study(path, journal_url)
+    trial = claim_next_trial(study, storage, spec)  # and the worker died: no beat at all
+    assert fail_stale_trials(study) == []  # just started
+    time.sleep(0.5)
+    assert [t.number for t in fail_stale_trials(study)] == [trial.number]
+
+
 def test_heartbeat_keeps_a_long_trial_alive(tmp_path, journal_url):
     spec, storage, study = open_test_study(study_file(tmp_path), journal_url)
     beats = []
