@@ -16,11 +16,4 @@ from pinowave.physics.residuals import *  # noqa: F403
 from pinowave.physics.spectral import *  # noqa: F403
 from pinowave.physics.spectrum import *  # noqa: F403
 
-__all__: list[str] = []
-__all__ += constants.__all__
-__all__ += dispersion.__all__
-__all__ += hosm.__all__
-__all__ += regions.__all__
-__all__ += residuals.__all__
-__all__ += spectral.__all__
-__all__ += spectrum.__all__
+__all__ = [name for module in (constants, dispersion, hosm, regions, residuals, spectral, spectrum) for name in module.__all__]

@@ -11,7 +11,4 @@ from pinowave.sensors.buoys import *  # noqa: F403
 from pinowave.sensors.cases import *  # noqa: F403
 from pinowave.sensors.radar import *  # noqa: F403
 
-__all__: list[str] = []
-__all__ += cases.__all__
-__all__ += buoys.__all__
-__all__ += radar.__all__
+__all__ = [name for module in (cases, buoys, radar) for name in module.__all__]

@@ -25,20 +25,19 @@ from __future__ import annotations
 import functools
 import re
 import time
-import warnings
 from collections.abc import Callable
 from pathlib import Path
 from urllib.parse import unquote, urlsplit
 
 import optuna
-from optuna.exceptions import ExperimentalWarning, UpdateFinishedTrialError
+from optuna.exceptions import UpdateFinishedTrialError
 from optuna.trial import FrozenTrial, TrialState
 
 from pinowave.errors import first_line
 from pinowave.optuna_internals import BaseHeartbeat, trial_id
 from pinowave.tuning.errors import StorageError
 from pinowave.tuning.spec import ResilienceSpec
-from pinowave.tuning.study import HEARTBEAT_ATTR, requeue
+from pinowave.tuning.study import HEARTBEAT_ATTR, optuna_experimental, requeue
 
 DEFAULT_JOURNAL_NAME = "optuna-journal.log"
 _SQLITE_HEADER = b"SQLite format 3\x00"
@@ -198,8 +197,7 @@ def _open_database(url: str, heartbeat: dict) -> optuna.storages.BaseStorage:
         connect_args["connect_timeout"] = _CONNECT_TIMEOUT_S
     for attempt in range(_CREATE_ATTEMPTS):
         try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", ExperimentalWarning)  # the heartbeat is "experimental"
+            with optuna_experimental():
                 rdb = optuna.storages.RDBStorage(
                     url,
                     engine_kwargs={"connect_args": connect_args},

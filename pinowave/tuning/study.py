@@ -157,11 +157,19 @@ def study_id(study: optuna.Study, storage: optuna.storages.BaseStorage) -> int:
     return storage.get_study_id_from_name(study.study_name)
 
 
+@contextlib.contextmanager
+def optuna_experimental() -> Iterator[None]:
+    """Use Optuna's heartbeat and retry API, which Optuna still marks experimental, without its
+    warning on every call."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ExperimentalWarning)
+        yield
+
+
 def rerun_history(trial: FrozenTrial) -> list[int]:
     """Numbers of the earlier attempts that ``trial`` reruns, oldest first (empty for a first
     attempt), as Optuna's retry callback records them."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ExperimentalWarning)
+    with optuna_experimental():
         return RetryHeartbeatStaleTrialCallback.retry_history(trial)
 
 
@@ -177,8 +185,7 @@ def requeue(study: optuna.Study, trial: FrozenTrial, max_retries: int | None = N
     # the dead worker (Optuna's callback copies the system attrs), which would make it stale at once.
     rerun.user_attrs = {}
     rerun.system_attrs = {k: v for k, v in trial.system_attrs.items() if k != HEARTBEAT_ATTR}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ExperimentalWarning)
+    with optuna_experimental():
         RetryHeartbeatStaleTrialCallback(max_retry=max_retries)(study, rerun)
 
 
@@ -200,8 +207,7 @@ def fail_stale_trials(study: optuna.Study) -> list[FrozenTrial]:
     running = {t.number for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))}
     if not running:
         return []
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", ExperimentalWarning)
+    with optuna_experimental():
         optuna.storages.fail_stale_trials(study)
     # Workers record a failure kind before they fail a trial themselves; Optuna's does not.
     failed = study.get_trials(deepcopy=False, states=(TrialState.FAIL,))

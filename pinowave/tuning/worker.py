@@ -101,8 +101,9 @@ def run_worker(
         reaped = fail_stale_trials(study)
         if reaped:
             log.warning("trials %s had lost their worker; queued again", [t.number for t in reaped])
-            for stale in reaped if after_trial is not None else ():
-                after_trial(study, stale, None)  # its MLflow run, left RUNNING, becomes FAILED
+            if after_trial is not None:
+                for stale in reaped:
+                    after_trial(study, stale, None)  # its MLflow run, left RUNNING, becomes FAILED
         trial = claim_next_trial(study, storage, spec)
         if trial is None:
             running = study_progress(study, storage, spec).running
