@@ -176,6 +176,10 @@ def test_quickstart_config_fits_the_pino_padding():
             r"physics.stabilization.cutoff_ratio = 1.5: must lie in \(0, 1\)",
         ),
         (
+            {"physics": {"stabilization": {"growth_tolerance": 0.0}}},
+            r"physics.stabilization.growth_tolerance = 0.0: must lie in \(0, 1\] or be null",
+        ),
+        (
             {"physics": {"stabilization": {"levels": 0}}},
             r"physics.stabilization.levels = 0: must be an integer in \[1, 8\]",
         ),
@@ -546,6 +550,33 @@ def test_diverged_samples_are_dropped_and_reported(tmp_path, monkeypatch, capsys
             new_index = kept.index(sample.index)
             np.testing.assert_array_equal(store.read(new_index, "eta")["eta"], reference.read(sample.index, "eta")["eta"])
     np.testing.assert_array_equal(store.stabilization_level, np.zeros(7, dtype=np.int8))
+
+
+@pytest.mark.parametrize(
+    ("level", "by_series_of_order_8", "confirmed", "expected_diverged"),
+    [
+        (0, [5e-4, 2e-3], 8e-4, [False, False]),  # the 8th-order series' own error: untouched
+        (0, [5e-4, 2e-3], 3e-3, [False, True]),  # the run's drift: stabilised
+        (1, [5e-3, 2e-2], 3e-2, [False, True]),  # a filtered run: only a growth above 1e-2 counts
+    ],
+)
+def test_an_energy_drift_is_confirmed_with_the_converged_series_before_it_counts(
+    monkeypatch, tiny_config, level, by_series_of_order_8, confirmed, expected_diverged
+):
+    batch = plan_batches(tiny_config, plan_samples(tiny_config))[0]
+    calls = []
+
+    def measured(eta, phis, *, order=generate.ENERGY_SERIES_ORDER, growth_only=False, **kwargs):
+        calls.append((order, eta.shape[0], growth_only))
+        values = by_series_of_order_8 if order == generate.ENERGY_SERIES_ORDER else [confirmed]
+        return torch.tensor(values[: eta.shape[0]], dtype=torch.float64)
+
+    monkeypatch.setattr(generate, "energy_drift", measured)
+    fields, diverged, _, _ = generate.simulate_samples(tiny_config, batch, level=level)
+    assert diverged.tolist() == expected_diverged
+    # only the sample above the tolerance pays for the converged series, and its value is recorded
+    assert calls == [(generate.ENERGY_SERIES_ORDER, 2, level > 0), (generate.ENERGY_CONFIRM_ORDER, 1, level > 0)]
+    np.testing.assert_allclose(fields["energy_drift"], [by_series_of_order_8[0], confirmed])
 
 
 def test_generated_samples_conserve_energy_untouched(tiny_reference):

@@ -13,10 +13,10 @@ import math
 import pytest
 import torch
 
-from pinowave.data.generate import energy_drift, peak_period
 from pinowave.data.config import StabilizationConfig
+from pinowave.data.generate import energy_drift, peak_period
 from pinowave.physics.constants import GRAVITY, PhysicsInputError
-from pinowave.physics.hosm import SimulationDiverged, SpectralFilter, simulate, vertical_velocity, wave_energy
+from pinowave.physics.hosm import SimulationDiverged, SpectralFilter, simulate, vertical_velocity
 from pinowave.physics.spectrum import linear_sea_state
 
 # A cut-down steep sea (same dx = 3.9 m and k_max = 0.79 rad/m as the paper grid, 3 peak
@@ -68,7 +68,7 @@ def test_energy_is_conserved_below_breaking_and_its_loss_flags_a_slow_blow_up(st
     eta, phis = simulate(eta0, phis0, dx=LENGTH / NX, depth=DEPTH, t_out=t_out, ramp_time=3 * tp)
     gentle = energy_drift(eta[None], phis[None], dx=LENGTH / NX, depth=DEPTH, stride=1).item()
     # The steep survivor keeps finite fields, but its energy wanders by percents: the
-    # generator's energy criterion (default tolerance 1e-2) hands it to the stabilisation.
+    # generator's energy criterion (default tolerance 1e-3) hands it to the stabilisation.
     _, _, run = steep_all_modes
     steep = energy_drift(run.eta[:1], run.phis[:1], dx=LENGTH / NX, depth=DEPTH, stride=1).item()
     print(f"all modes, 100 s after 10 Tp: max |dE/E| = {gentle:.1e} at epsilon 0.08, {steep:.1e} at {STEEPNESS}")

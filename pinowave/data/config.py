@@ -152,12 +152,17 @@ class StabilizationConfig:
         levels: Most escalation levels, 1 .. 8; a level whose cutoff would fall below
             3 k_p of the sea state is not used (:meth:`PhysicsConfig.stabilization_levels`).
         cutoff_ratio: k_{n+1} / k_n, in (0, 1).
-        energy_tolerance: A run that does not diverge but whose wave energy over the saved
-            record (and future) changes by more than this fraction of its value at the
-            record's start is treated as diverging (a slow blow-up; the Hamiltonian of the
-            all-mode run is an invariant after the ramp); at levels >= 1 only a growth counts
-            (the filter removes energy). In (0, 1], or null to check divergence only. The
-            energy is the 8th-order series evaluated without aliasing (docs/physics.md).
+        energy_tolerance: An all-mode run that does not diverge but whose wave energy over
+            the saved record (and future) changes by more than this fraction of its value at
+            the record's start is treated as diverging: the Hamiltonian is an invariant after
+            the ramp, so a run that does not keep it is not a solution of potential flow
+            (a slow blow-up, or a nearly breaking crest that the series no longer resolves).
+            In (0, 1], or null to check divergence only. The energy is the 8th-order series
+            evaluated without aliasing, confirmed with the 14th-order one where it exceeds
+            the tolerance (docs/physics.md, "Steep seas").
+        growth_tolerance: The same check for the filtered runs of levels >= 1, where only a
+            growth of the energy counts (the filter removes energy by design). In (0, 1], or
+            null to check divergence only.
     """
 
     enabled: Annotated[bool, BOOLEAN] = True
@@ -165,7 +170,8 @@ class StabilizationConfig:
     filter_order: Annotated[float, within(2.0, MAX_FILTER_ORDER)] = 36.0
     levels: Annotated[int, within(1, MAX_STABILIZATION_LEVELS, integer=True)] = 3
     cutoff_ratio: Annotated[float, within(0.0, 1.0, low_open=True, high_open=True)] = 0.7
-    energy_tolerance: Annotated[float | None, within(0.0, 1.0, low_open=True, note=" or be null")] = 0.01
+    energy_tolerance: Annotated[float | None, within(0.0, 1.0, low_open=True, note=" or be null")] = 1e-3
+    growth_tolerance: Annotated[float | None, within(0.0, 1.0, low_open=True, note=" or be null")] = 1e-2
 
 
 KEEPS_THE_PEAK = Constraint(

@@ -300,6 +300,13 @@ epsilon = 0.1 on the paper grid the measured drift of an all-mode run still fall
 order 6 to 8 to 10 (1.2e-3, 7.3e-4, 2.1e-4), so a low order would blame the run for the
 measure's own error (docs/physics.md)."""
 
+ENERGY_CONFIRM_ORDER: int = 14
+"""Order of the series that re-measures a sample whose 8th-order drift exceeds the tolerance
+before the sample is handed to the stabilisation: at eps >= 0.10 the 8th-order series
+overstates the drift by its own truncation (of the 91 untouched samples of the paper design
+it put above 1e-3, the 14th-order series kept 56 there; docs/physics.md). Only those samples
+pay for it."""
+
 ENERGY_CHECK_INTERVAL: float = 4.0
 """Seconds between the saved times at which the energy is measured: the 8th-order dealiased
 series costs about 0.7 s per sample at 1 s intervals on the paper grid (30 % of the
@@ -460,18 +467,22 @@ def simulate_samples(
     # Diverged rows are NaN; zero them so that the measurements below stay finite (discarded).
     bad = torch.as_tensor(diverged, device=eta.device)
     eta, phis = eta.masked_fill(bad[:, None, None], 0.0), phis.masked_fill(bad[:, None, None], 0.0)
-    drift = energy_drift(
-        eta,
-        phis,
-        dx=grid.dx,
-        depth=config.depth,
-        stride=max(1, round(ENERGY_CHECK_INTERVAL / grid.dt_out)),
-        growth_only=level > 0,
-    ).numpy()
+    measure = {
+        "dx": grid.dx,
+        "depth": config.depth,
+        "stride": max(1, round(ENERGY_CHECK_INTERVAL / grid.dt_out)),
+        "growth_only": level > 0,
+    }
+    drift = energy_drift(eta, phis, **measure).numpy()
     drift[diverged] = math.nan
-    tolerance = config.physics.stabilization.energy_tolerance
+    stabilization = config.physics.stabilization
+    tolerance = stabilization.growth_tolerance if level > 0 else stabilization.energy_tolerance
     if tolerance is not None:
-        # a slow blow-up: the run has not diverged yet, but its invariant is gone
+        suspects = np.flatnonzero(drift > tolerance)
+        if suspects.size:
+            rows = torch.as_tensor(suspects, device=eta.device)
+            drift[suspects] = energy_drift(eta[rows], phis[rows], **measure, order=ENERGY_CONFIRM_ORDER).numpy()
+        # the run has not diverged, but its invariant is gone
         diverged |= drift > tolerance
     window = slice(0, grid.saved_points)
     fields: dict[str, torch.Tensor] = {}
