@@ -30,7 +30,7 @@ physics:
   steep_order: 6          # HOSM order of the seas from steep_order_from: at M = 4 they are 0.5-10 % (SSP) off the converged series and drift in energy by up to 1e-2 (docs/physics.md, "The HOSM order")
   steep_order_from: 0.07  # M = 4 keeps SSP <= 3.6e-3 against the converged series up to eps = 0.06, 3-8e-3 at 0.07, 0.5-1.4e-2 at 0.08
   max_wavenumber_factor: null  # all modes: a low-pass changes the energetic waves' dynamics (docs/physics.md)
-  stabilization:          # only for a sample that diverges with all modes (docs/physics.md, "Steep seas")
+  stabilization:          # only for a sample that diverges with all modes, or whose energy drifts by more than 1e-3 (docs/physics.md, "Steep seas")
     enabled: true
     filter_strength: 36.0 # Hou & Li (2007): exp(-36 (k / k_n)^36) after every step
     filter_order: 36.0
