@@ -16,4 +16,6 @@ from pinowave.physics.residuals import *  # noqa: F403
 from pinowave.physics.spectral import *  # noqa: F403
 from pinowave.physics.spectrum import *  # noqa: F403
 
-__all__ = [name for module in (constants, dispersion, hosm, regions, residuals, spectral, spectrum) for name in module.__all__]
+__all__ = [
+    name for module in (constants, dispersion, hosm, regions, residuals, spectral, spectrum) for name in module.__all__
+]
