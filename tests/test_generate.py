@@ -517,6 +517,47 @@ def test_diverged_sample_is_stabilised_and_recorded(tmp_path, monkeypatch, tiny_
             np.testing.assert_array_equal(ours, theirs)
 
 
+def test_a_sample_that_diverges_in_its_record_is_filtered_from_the_record_start_on(
+    tmp_path, monkeypatch, tiny_config, tiny_reference
+):
+    samples = plan_samples(tiny_config)
+    victim = samples[5]
+    victim_eta0, _ = generate.linear_sea_state(
+        victim.peak_wavelength, victim.steepness, nx=64, dx=10.0, depth=500.0, seed=victim.seed
+    )
+    real_simulate = generate.simulate
+    calls = []
+
+    def diverge_in_the_record(eta0, phis0, **kwargs):
+        run = real_simulate(eta0, phis0, **kwargs)
+        calls.append((kwargs.get("spectral_filter") is not None, kwargs["start_time"], eta0.shape[0]))
+        matches = [i for i in range(eta0.shape[0]) if torch.allclose(eta0[i], victim_eta0)]
+        if matches and kwargs.get("spectral_filter") is None:
+            run.diverged[matches] = True
+            run.divergence_time[matches] = float(kwargs["t_out"][20])
+            run.eta[matches, :, 20:] = math.nan
+        return run
+
+    monkeypatch.setattr(generate, "simulate", diverge_in_the_record)
+    out = tmp_path / "tiny.h5"
+    report = generate_dataset(tiny_config, out, progress=False)
+    assert report.n_written == 8 and not report.dropped
+    relaxation = tiny_config.physics.relaxation_periods * generate.peak_period(150.0, 500.0)
+    # one filtered re-run, of the victim alone, from the start of its record
+    assert [call for call in calls if call[0]] == [(True, pytest.approx(relaxation), 1)]
+    store, reference = WaveStore(out), WaveStore(tiny_reference)
+    assert store.stabilization_level[victim.index] == 1 and store.energy_removed[victim.index] > 0
+    ours, theirs = store.read(victim.index, "eta")["eta"], reference.read(victim.index, "eta")["eta"]
+    scale = np.abs(theirs).max()
+    # the relaxed sea is the all-mode one; the filter's effect grows over the record from zero
+    np.testing.assert_allclose(ours[:, 0], theirs[:, 0], rtol=0, atol=1e-6 * scale)
+    assert np.abs(ours[:, :4] - theirs[:, :4]).max() < np.abs(ours[:, -4:] - theirs[:, -4:]).max()
+    assert 0 < np.abs(ours - theirs).max() < 0.15 * scale
+    for i in range(8):
+        if i != victim.index:
+            np.testing.assert_array_equal(store.read(i, "eta")["eta"], reference.read(i, "eta")["eta"])
+
+
 def test_diverged_samples_are_dropped_and_reported(tmp_path, monkeypatch, capsys, tiny_config, tiny_reference):
     samples = plan_samples(tiny_config)
     victim = samples[5]
@@ -572,7 +613,7 @@ def test_an_energy_drift_is_confirmed_with_the_converged_series_before_it_counts
         return torch.tensor(values[: eta.shape[0]], dtype=torch.float64)
 
     monkeypatch.setattr(generate, "energy_drift", measured)
-    fields, diverged, _, _ = generate.simulate_samples(tiny_config, batch, level=level)
+    fields, diverged, _, _, _ = generate.simulate_samples(tiny_config, batch, level=level)
     assert diverged.tolist() == expected_diverged
     # only the sample above the tolerance pays for the converged series, and its value is recorded
     assert calls == [(generate.ENERGY_SERIES_ORDER, 2, level > 0), (generate.ENERGY_CONFIRM_ORDER, 1, level > 0)]

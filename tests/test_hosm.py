@@ -481,6 +481,20 @@ def test_ramp_starts_linear_and_reaches_the_full_equations():
     assert (fast_ramp - nonlinear).norm() < 0.3 * nonlinear_effect
 
 
+def test_a_run_goes_on_from_a_saved_state_at_its_absolute_time():
+    # The generator re-runs a sample from the start of its record: the continued run must be
+    # the uninterrupted one, ramp included (T_a = 4 s, still ramping at t = 3 s).
+    eta0, phis0 = linear_sea_state(100.0, 0.1, nx=64, dx=8.0, depth=60.0, seed=5)
+    common = {"dx": 8.0, "depth": 60.0, "ramp_time": 4.0, "dt": 0.1}
+    whole_eta, whole_phis = simulate(eta0, phis0, t_out=[3.0, 6.0], **common)
+    continued, _ = simulate(whole_eta[:, 0], whole_phis[:, 0], t_out=[3.0, 6.0], start_time=3.0, **common)
+    torch.testing.assert_close(continued, whole_eta, rtol=0, atol=1e-12)
+    # restarting the clock instead would ramp the nonlinear terms in a second time
+    restarted, _ = simulate(whole_eta[:, 0], whole_phis[:, 0], t_out=[0.0, 3.0], **common)
+    nonlinear_effect = (whole_eta[:, 1] - simulate(eta0, phis0, order=1, t_out=[6.0], **common)[0][:, 0]).norm()
+    assert (restarted[:, 1] - whole_eta[:, 1]).norm() > 0.3 * nonlinear_effect
+
+
 def test_wavenumber_cutoff_equals_a_coarser_grid():
     # Modes above max_wavenumber are dropped, so the run equals one on a grid that resolves
     # exactly the kept modes, spectrally interpolated.
@@ -499,7 +513,9 @@ def test_wavenumber_cutoff_equals_a_coarser_grid():
     "kwargs, message",
     [
         ({"t_out": [1.0, 0.5]}, "increase strictly"),
-        ({"t_out": [-1.0]}, "start at t >= 0"),
+        ({"t_out": [-1.0]}, "start at t >= start_time = 0 s"),
+        ({"t_out": [1.0], "start_time": 2.0}, "start at t >= start_time = 2 s"),
+        ({"t_out": [1.0], "start_time": -1.0}, "start_time must be a finite float >= 0"),
         ({"t_out": []}, "non-empty"),
         ({"t_out": [1.0], "truncation": "partial"}, "truncation must be one of"),
         ({"t_out": [1.0], "ramp_time": -2.0}, "ramp_time must be"),

@@ -367,6 +367,7 @@ def simulate_periodic(
     samples: Sequence[PlannedSample],
     on_progress: Callable[[float], None] | None = None,
     level: int = 0,
+    record_start: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> SimulationReport:
     """The HOSM run of a batch of samples of the same Lp on the whole periodic domain.
 
@@ -380,6 +381,9 @@ def simulate_periodic(
         samples: Samples sharing ``peak_wavelength`` and ``physics.batch_key`` (``plan_batches``).
         on_progress: Called with the fraction of the simulated time done, after each step.
         level: Stabilisation level (0: all modes, no filter).
+        record_start: Periodic ``(eta, phis)`` of these samples at the start of the record,
+            each ``(b, n_points)``, from an earlier run: the run goes on from there (the
+            first output is that state) instead of relaxing the initial linear sea again.
 
     Returns:
         ``simulate``'s report: fields ``(b, n_points, n_steps_out + n_steps_future)`` in the
@@ -394,22 +398,27 @@ def simulate_periodic(
             f"{sorted(map(str, keys))}"
         )
     (step, order), = keys
-    eta0, phis0 = linear_sea_state(
-        [s.peak_wavelength for s in samples],
-        [s.steepness for s in samples],
-        nx=grid.n_points,
-        dx=grid.dx,
-        depth=config.depth,
-        seed=[s.seed for s in samples],
-        gamma=config.spectrum.gamma,
-        sigma_a=config.spectrum.sigma_a,
-        sigma_b=config.spectrum.sigma_b,
-        dtype=getattr(torch, config.dtype),
-        device=torch.device(config.device),
-    )
     tp = peak_period(lp, config.depth)
-    cutoff = config.physics.max_wavenumber_factor
     relaxation = config.physics.relaxation_periods * tp
+    if record_start is not None:
+        eta0, phis0 = record_start
+        start_time = relaxation
+    else:
+        start_time = 0.0
+        eta0, phis0 = linear_sea_state(
+            [s.peak_wavelength for s in samples],
+            [s.steepness for s in samples],
+            nx=grid.n_points,
+            dx=grid.dx,
+            depth=config.depth,
+            seed=[s.seed for s in samples],
+            gamma=config.spectrum.gamma,
+            sigma_a=config.spectrum.sigma_a,
+            sigma_b=config.spectrum.sigma_b,
+            dtype=getattr(torch, config.dtype),
+            device=torch.device(config.device),
+        )
+    cutoff = config.physics.max_wavenumber_factor
     t_out = relaxation + grid.dt_out * torch.arange(grid.n_steps_out + grid.n_steps_future, dtype=torch.float64)
     end_time = float(t_out[-1])
     return simulate(
@@ -426,6 +435,7 @@ def simulate_periodic(
         max_wavenumber=None if cutoff is None else cutoff * 2 * math.pi / lp,
         spectral_filter=stabilization_filter(config, lp, level),
         report=True,
+        start_time=start_time,
     )
 
 
@@ -434,7 +444,8 @@ def simulate_samples(
     samples: Sequence[PlannedSample],
     on_progress: Callable[[float], None] | None = None,
     level: int = 0,
-) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray]:
+    record_start: tuple[torch.Tensor, torch.Tensor] | None = None,
+) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, tuple[torch.Tensor, torch.Tensor]]:
     """Simulate one batch of samples of the same Lp at one stabilisation level and measure them.
 
     Args:
@@ -442,23 +453,28 @@ def simulate_samples(
         samples: Samples sharing ``peak_wavelength``.
         on_progress: Called with the fraction of the simulated time done, after each step.
         level: Stabilisation level (0: all modes, no filter; see :func:`stabilization_filter`).
+        record_start: As :func:`simulate_periodic`: go on from this state at the start of
+            the record.
 
     Returns:
-        ``(fields, diverged, divergence_time, energy_removed)``: the store fields of the
+        ``(fields, diverged, divergence_time, energy_removed, record_start)``: the store fields of the
         batch (float32 numpy arrays with a leading batch axis; zeros for diverged samples,
         whose rows the caller discards) plus ``energy_drift`` (float64 ``(b,)``, see
         :func:`energy_drift`), a bool ``(b,)`` mask of the samples that diverged,
         their divergence times [s of simulated time, relaxation included] (NaN for the
-        others) and the energy the filter removed relative to the initial energy ``(b,)``.
-        A diverged sample is frozen by ``simulate``, so the others are exactly what they
-        would be without it.
+        others), the energy the filter removed relative to the run's initial energy
+        ``(b,)``, and the periodic ``(eta, phis)`` at the start of the record, each
+        ``(b, n_points)`` (non-finite for a sample that diverged before it), from which a
+        re-run can go on. A diverged sample is frozen by ``simulate``, so the others are
+        exactly what they would be without it.
     """
     grid = config.grid
     device = torch.device(config.device)
     dtype = getattr(torch, config.dtype)
     n_record, n_future = grid.n_steps_out, grid.n_steps_future
-    run = simulate_periodic(config, samples, on_progress, level)
+    run = simulate_periodic(config, samples, on_progress, level, record_start)
     eta, phis = run.eta, run.phis
+    start_state = (eta[..., 0].clone(), phis[..., 0].clone())
     diverged = run.diverged.numpy().copy()
     divergence_time = run.divergence_time.numpy().copy()
     # a sample that stayed below the energy threshold but still produced non-finite values
@@ -522,7 +538,7 @@ def simulate_samples(
         )
     arrays = {name: values.detach().to("cpu", torch.float32).numpy() for name, values in fields.items()}
     arrays["energy_drift"] = drift
-    return arrays, diverged, divergence_time, run.energy_removed.numpy().copy()
+    return arrays, diverged, divergence_time, run.energy_removed.numpy().copy(), start_state
 
 
 def _divergence_reason(time_s: float, drift: float, level: int) -> str:
@@ -552,34 +568,58 @@ def _run_batch(
 ) -> _BatchResult:
     """Simulate a batch with all modes; give each diverged sample the next stabilisation level.
 
-    Samples that survive a level are final; only the diverged ones are integrated again
-    (from t = 0, with the next filter), so a sample the all-mode run survives is exactly
-    the all-mode run of its batch. A sample that diverges at the last level (or at level 0
-    with the stabilisation disabled) is dropped.
+    Samples that survive a level are final, so a sample the all-mode run survives is exactly
+    the all-mode run of its batch. Only the diverged ones are integrated again, with the next
+    filter, and they go on from the all-mode run's state at the start of the record: their
+    relaxation stays the all-mode one and the filter acts only over the saved record and
+    future (the unfiltered sea is the reference, docs/physics.md). A sample whose all-mode
+    run diverged before the record starts has no such state and starts again from t = 0. A
+    sample that diverges at the last level (or at level 0 with the stabilisation disabled)
+    is dropped.
     """
     last_level = config.physics.stabilization_levels(config.grid, batch[0].peak_wavelength)
     pending = list(batch)
+    # per pending sample: the all-mode (eta, phis) at the start of the record, or None
+    starts: list[tuple[torch.Tensor, torch.Tensor] | None] = [None] * len(pending)
     kept: list[PlannedSample] = []
     parts: list[dict[str, np.ndarray]] = []
     dropped: list[tuple[PlannedSample, str]] = []
     for level in range(last_level + 1):
-        fields, diverged, divergence_time, energy_removed = simulate_samples(
-            config, pending, on_progress if level == 0 else None, level
-        )
-        survivors = np.flatnonzero(~diverged)
-        if survivors.size:
-            part = {name: values[survivors] for name, values in fields.items()}
-            part["stabilization_level"] = np.full(survivors.size, level, dtype=np.int8)
-            part["energy_removed"] = energy_removed[survivors].astype(np.float64)
-            parts.append(part)
-            kept.extend(pending[i] for i in survivors)
-        failed = np.flatnonzero(diverged)
-        if level == last_level:
-            dropped.extend(
-                (pending[i], _divergence_reason(float(divergence_time[i]), float(fields["energy_drift"][i]), level))
-                for i in failed
+        # one run for the samples that go on from the record's start, one for those from t = 0
+        groups = [
+            [i for i, start in enumerate(starts) if start is not None],
+            [i for i, start in enumerate(starts) if start is None],
+        ]
+        next_pending: list[PlannedSample] = []
+        next_starts: list[tuple[torch.Tensor, torch.Tensor] | None] = []
+        for rows in filter(None, groups):
+            samples = [pending[i] for i in rows]
+            record_start = None
+            if starts[rows[0]] is not None:
+                record_start = tuple(torch.stack([starts[i][field] for i in rows]) for field in (0, 1))
+            fields, diverged, divergence_time, energy_removed, run_start = simulate_samples(
+                config, samples, on_progress if level == 0 else None, level, record_start
             )
-        pending = [pending[i] for i in failed]
+            survivors = np.flatnonzero(~diverged)
+            if survivors.size:
+                part = {name: values[survivors] for name, values in fields.items()}
+                part["stabilization_level"] = np.full(survivors.size, level, dtype=np.int8)
+                part["energy_removed"] = energy_removed[survivors].astype(np.float64)
+                parts.append(part)
+                kept.extend(samples[i] for i in survivors)
+            for i in np.flatnonzero(diverged):
+                if level == last_level:
+                    reason = _divergence_reason(float(divergence_time[i]), float(fields["energy_drift"][i]), level)
+                    dropped.append((samples[i], reason))
+                    continue
+                next_pending.append(samples[i])
+                if level == 0:
+                    eta, phis = run_start[0][i], run_start[1][i]
+                    usable = bool(torch.isfinite(eta).all() and torch.isfinite(phis).all())
+                    next_starts.append((eta, phis) if usable else None)
+                else:
+                    next_starts.append(starts[rows[i]])
+        pending, starts = next_pending, next_starts
         if not pending:
             break
     if not kept:

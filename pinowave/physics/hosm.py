@@ -559,8 +559,16 @@ def _check_simulation_arguments(
     dt: float | None,
     max_wavenumber: float | None,
     spectral_filter: SpectralFilter | None = None,
+    start_time: float = 0.0,
 ) -> list[float]:
     _check_common("simulate", eta0, phis0, dx, depth, order)
+    if (
+        isinstance(start_time, bool)
+        or not isinstance(start_time, (int, float))
+        or not math.isfinite(start_time)
+        or start_time < 0
+    ):
+        raise PhysicsInputError(f"simulate: start_time must be a finite float >= 0 [s], got {start_time!r}")
     if spectral_filter is not None:
         if not isinstance(spectral_filter, SpectralFilter):
             raise PhysicsInputError(
@@ -600,9 +608,14 @@ def _check_simulation_arguments(
             times = None
     if not times:
         raise PhysicsInputError(f"simulate: t_out must be a non-empty 1-D sequence of times, got {t_out!r}")
-    if not all(math.isfinite(t) for t in times) or times[0] < 0 or any(b <= a for a, b in itertools.pairwise(times)):
+    if (
+        not all(math.isfinite(t) for t in times)
+        or times[0] < start_time
+        or any(b <= a for a, b in itertools.pairwise(times))
+    ):
         raise PhysicsInputError(
-            f"simulate: t_out must be finite, start at t >= 0 and increase strictly, got {times[:3]}...{times[-1:]}"
+            f"simulate: t_out must be finite, start at t >= start_time = {start_time:g} s and increase strictly, "
+            f"got {times[:3]}...{times[-1:]}"
         )
     return times
 
@@ -622,6 +635,7 @@ def simulate(
     max_wavenumber: float | None = None,
     spectral_filter: SpectralFilter | None = None,
     report: bool = False,
+    start_time: float = 0.0,
 ) -> tuple[torch.Tensor, torch.Tensor] | SimulationReport:
     """Evolve (eta, Phi^s) by the HOSM Zakharov equations (paper Eqs. 1-2), periodic in x.
 
@@ -660,6 +674,9 @@ def simulate(
             diverges without it (docs/physics.md, "Steep seas").
         report: Return a :class:`SimulationReport` instead of raising on divergence: a
             diverged sample is frozen and flagged, the others go on unchanged.
+        start_time: Simulated time [s] of ``eta0`` and ``phis0``, so that a run can go on
+            from a state of an earlier one: the ramp is evaluated at the absolute time and
+            ``t_out`` starts at ``start_time`` or later.
 
     Returns:
         ``(eta, phis)``, each ``(..., nx, len(t_out))``, dtype and device of ``eta0``, or a
@@ -673,7 +690,7 @@ def simulate(
             batch indices and the message names them and the time.
     """
     times = _check_simulation_arguments(
-        eta0, phis0, dx, depth, order, t_out, ramp_time, truncation, dt, max_wavenumber, spectral_filter
+        eta0, phis0, dx, depth, order, t_out, ramp_time, truncation, dt, max_wavenumber, spectral_filter, start_time
     )
     nx = eta0.shape[-1]
     batch_shape = eta0.shape[:-1]
@@ -692,7 +709,7 @@ def simulate(
         filter_factors = _interleaved(spectral_filter.factors(operator.k))
         # energy of mode j scales with sigma_j^2: this fraction of it goes per step
         removed_fraction = 1.0 - spectral_filter.factors(operator.k).square()
-    time = 0.0
+    time = float(start_time)
     steps_taken = 0
     for output_index, target in enumerate(times):
         interval = target - time
