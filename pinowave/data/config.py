@@ -138,7 +138,8 @@ class StabilizationConfig:
     """Per-sample fallback for steep seas that diverge with all modes (docs/physics.md).
 
     A sample is first simulated without any filter; only if it diverges is it simulated
-    again from t = 0 at level 1, with the Hou & Li (2007) filter
+    again at level 1, from the all-mode run's state at the start of the record (from t = 0
+    if that run diverged during the relaxation), with the Hou & Li (2007) filter
     exp(-filter_strength (k / k_1)^filter_order) applied to every mode after each step,
     k_1 = the largest simulated wavenumber; if it diverges again, at level 2 with
     k_2 = cutoff_ratio k_1, and so on up to ``levels``. A sample that still diverges is
