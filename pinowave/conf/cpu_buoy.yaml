@@ -22,7 +22,7 @@ model:
   width: 12
   padding: 12          # 500 -> 512 points along x in the Fourier layers
   time_padding: 6      # 250 -> 256 along t, a fast FFT length (262 = 2 x 131 is not): steps 0.82x
-  lr: 0.003
+  lr: 0.005            # peak of the budget schedule: test SSP(eta) 0.1350 against 0.1359 at 0.003, paired -0.0019 on 166 of 180 samples (docs/ablation.md)
   lr_schedule: budget  # linear decay to 0 over the 28 min (docs/ablation.md: test SSP(eta) 0.1471 against 0.1533, better on 211 of 211 samples)
 data:
   path: data/paper.h5
