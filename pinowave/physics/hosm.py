@@ -655,7 +655,7 @@ def simulate(
         dx: Grid spacing [m]; the domain is nx dx long.
         depth: Water depth [m], ``math.inf`` for deep water.
         order: HOSM order M (1 = linear theory with the consistent truncation).
-        t_out: Output times [s], strictly increasing, starting at 0 or later; a time 0
+        t_out: Output times [s], strictly increasing, from ``start_time`` on; a time ``start_time``
             returns the initial state.
         ramp_time: T_a [s] of the nonlinear ramp, 0 for none.
         truncation: ``"consistent"`` (default) or ``"full"``.
