@@ -24,11 +24,11 @@ import math
 import time
 
 import torch
+from hosm_step_fidelity import band_limited  # benchmarks/ is on the path of a script run from it
 
 from pinowave.data.generate import peak_period
 from pinowave.metrics import ssp
 from pinowave.physics.hosm import _lawson_rk4_step, _ramp, _ZakharovSpectralOperator
-from pinowave.physics.spectral import wavenumbers
 from pinowave.physics.spectrum import linear_sea_state
 
 ADAMS_BASHFORTH = (55 / 24, -59 / 24, 37 / 24, -9 / 24)  # f_n, f_(n-1), f_(n-2), f_(n-3)
@@ -87,12 +87,6 @@ def integrate(method: str, step: float, dtype: torch.dtype, eta0, phis0, lp: flo
     return eta, evaluations, time.perf_counter() - started
 
 
-def below(eta: torch.Tensor, cutoff: float) -> torch.Tensor:
-    spectrum = torch.fft.rfft(eta.double(), dim=-2)
-    k = wavenumbers(NX, LENGTH / NX, dtype=torch.float64)
-    return torch.fft.irfft(spectrum * (k <= cutoff)[:, None], n=NX, dim=-2)
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--lp", type=float, default=150.0, help="peak wavelength [m]")
@@ -111,7 +105,7 @@ def main() -> None:
     phis0 = torch.stack([phis for _, phis in seas]).double()
     cutoff = 5 * 2 * math.pi / args.lp
     reference, _, seconds = integrate("rk4", 0.05, torch.float64, eta0, phis0, args.lp, args.order)
-    reference = below(reference, cutoff)
+    reference = band_limited(reference.double(), LENGTH / NX, [cutoff])[0]
     print(
         f"Lp {args.lp:g} m, eps {args.eps:g}, M = {args.order}, {args.samples} samples; "
         f"reference: RK4 at 0.05 s, float64 ({seconds:.0f} s)"
@@ -121,7 +115,7 @@ def main() -> None:
     for run in args.runs:
         method, step = run.split(":")
         eta, evaluations, seconds = integrate(method, float(step), torch.float32, eta0, phis0, args.lp, args.order)
-        eta = below(eta, cutoff)
+        eta = band_limited(eta.double(), LENGTH / NX, [cutoff])[0]
         record = ssp(eta[..., :half], reference[..., :half])
         future = ssp(eta[..., half:], reference[..., half:])
         print(
