@@ -558,6 +558,53 @@ def test_a_sample_that_diverges_in_its_record_is_filtered_from_the_record_start_
             np.testing.assert_array_equal(store.read(i, "eta")["eta"], reference.read(i, "eta")["eta"])
 
 
+def test_a_sample_that_diverges_only_in_its_future_keeps_its_all_mode_record(tmp_path, monkeypatch):
+    config = GenerationConfig.from_dict(merged(TINY, {"grid": {"future_horizon": 5.0}}), "future")
+    reference_path = tmp_path / "all_modes.h5"
+    generate_dataset(config, reference_path, progress=False)
+    samples = plan_samples(config)
+    victim = samples[5]
+    victim_eta0, _ = generate.linear_sea_state(
+        victim.peak_wavelength, victim.steepness, nx=64, dx=10.0, depth=500.0, seed=victim.seed
+    )
+    n_record = config.grid.n_steps_out
+    real_simulate = generate.simulate
+    calls = []
+
+    def diverge_in_the_future(eta0, phis0, **kwargs):
+        run = real_simulate(eta0, phis0, **kwargs)
+        filtered = kwargs.get("spectral_filter") is not None
+        calls.append((filtered, kwargs["start_time"], len(kwargs["t_out"]), eta0.shape[0]))
+        matches = [i for i in range(eta0.shape[0]) if torch.allclose(eta0[i], victim_eta0)]
+        if matches and not filtered:
+            run.diverged[matches] = True
+            run.divergence_time[matches] = float(kwargs["t_out"][n_record + 3])
+            run.eta[matches, :, n_record + 3 :] = math.nan
+        return run
+
+    monkeypatch.setattr(generate, "simulate", diverge_in_the_future)
+    out = tmp_path / "future.h5"
+    report = generate_dataset(config, out, progress=False)
+    assert report.n_written == 8 and not report.dropped
+    relaxation = config.physics.relaxation_periods * generate.peak_period(150.0, 500.0)
+    last_record_time = relaxation + (n_record - 1) * config.grid.dt_out
+    # one filtered re-run, of the victim alone, from the last output of its record
+    assert [call for call in calls if call[0]] == [(True, pytest.approx(last_record_time), 11, 1)]
+    store, reference = WaveStore(out), WaveStore(reference_path)
+    assert store.stabilization_level[victim.index] == 1 and store.energy_removed[victim.index] > 0
+    ours, theirs = store.read(victim.index), reference.read(victim.index)
+    for name in ("eta", "phis", "buoy_eta", "radar_intensity", "calibration_eta"):
+        np.testing.assert_array_equal(ours[name], theirs[name], err_msg=name)  # the all-mode record
+    future, all_modes = ours["eta_future"], theirs["eta_future"]
+    scale = np.abs(all_modes).max()
+    assert np.abs(future[:, :2] - all_modes[:, :2]).max() < np.abs(future[:, -2:] - all_modes[:, -2:]).max()
+    assert 0 < np.abs(future - all_modes).max() < 0.15 * scale
+    for i in range(8):
+        if i != victim.index:
+            for name, values in store.read(i).items():
+                np.testing.assert_array_equal(values, reference.read(i)[name], err_msg=f"{i} {name}")
+
+
 def test_diverged_samples_are_dropped_and_reported(tmp_path, monkeypatch, capsys, tiny_config, tiny_reference):
     samples = plan_samples(tiny_config)
     victim = samples[5]
@@ -613,7 +660,8 @@ def test_an_energy_drift_is_confirmed_with_the_converged_series_before_it_counts
         return torch.tensor(values[: eta.shape[0]], dtype=torch.float64)
 
     monkeypatch.setattr(generate, "energy_drift", measured)
-    fields, diverged, _, _, _ = generate.simulate_samples(tiny_config, batch, level=level)
+    run = generate.simulate_samples(tiny_config, batch, level=level)
+    fields, diverged = run.fields, run.diverged
     assert diverged.tolist() == expected_diverged
     # only the sample above the tolerance pays for the converged series, and its value is recorded
     assert calls == [(generate.ENERGY_SERIES_ORDER, 2, level > 0), (generate.ENERGY_CONFIRM_ORDER, 1, level > 0)]

@@ -367,7 +367,7 @@ def simulate_periodic(
     samples: Sequence[PlannedSample],
     on_progress: Callable[[float], None] | None = None,
     level: int = 0,
-    record_start: tuple[torch.Tensor, torch.Tensor] | None = None,
+    resume: tuple[torch.Tensor, torch.Tensor] | None = None,
 ) -> SimulationReport:
     """The HOSM run of a batch of samples of the same Lp on the whole periodic domain.
 
@@ -381,9 +381,10 @@ def simulate_periodic(
         samples: Samples sharing ``peak_wavelength`` and ``physics.batch_key`` (``plan_batches``).
         on_progress: Called with the fraction of the simulated time done, after each step.
         level: Stabilisation level (0: all modes, no filter).
-        record_start: Periodic ``(eta, phis)`` of these samples at the start of the record,
-            each ``(b, n_points)``, from an earlier run: the run goes on from there (the
-            first output is that state) instead of relaxing the initial linear sea again.
+        resume: Periodic ``(eta, phis)`` outputs of these samples from an earlier run, each
+            ``(b, n_points, k + 1)``: its outputs 0 .. k from the start of the record on. The
+            run goes on from output k (at its absolute time, the ramp included) instead of
+            relaxing the initial linear sea again, and outputs 0 .. k - 1 are those given.
 
     Returns:
         ``simulate``'s report: fields ``(b, n_points, n_steps_out + n_steps_future)`` in the
@@ -400,9 +401,11 @@ def simulate_periodic(
     (step, order), = keys
     tp = peak_period(lp, config.depth)
     relaxation = config.physics.relaxation_periods * tp
-    if record_start is not None:
-        eta0, phis0 = record_start
-        start_time = relaxation
+    t_out = relaxation + grid.dt_out * torch.arange(grid.n_steps_out + grid.n_steps_future, dtype=torch.float64)
+    resumed_at = 0 if resume is None else resume[0].shape[-1] - 1
+    if resume is not None:
+        eta0, phis0 = resume[0][..., -1], resume[1][..., -1]
+        start_time = float(t_out[resumed_at])
     else:
         start_time = 0.0
         eta0, phis0 = linear_sea_state(
@@ -419,15 +422,14 @@ def simulate_periodic(
             device=torch.device(config.device),
         )
     cutoff = config.physics.max_wavenumber_factor
-    t_out = relaxation + grid.dt_out * torch.arange(grid.n_steps_out + grid.n_steps_future, dtype=torch.float64)
     end_time = float(t_out[-1])
-    return simulate(
+    run = simulate(
         eta0,
         phis0,
         dx=grid.dx,
         depth=config.depth,
         order=order,
-        t_out=t_out,
+        t_out=t_out[resumed_at:],
         ramp_time=config.physics.ramp_periods * tp,
         truncation=config.physics.truncation,
         dt=step,
@@ -437,6 +439,39 @@ def simulate_periodic(
         report=True,
         start_time=start_time,
     )
+    if resumed_at == 0:
+        return run
+    # The first output of the run is the state it started from, output k of the earlier run.
+    earlier = [values[..., :resumed_at].to(run.eta.dtype) for values in resume]
+    return run._replace(eta=torch.cat([earlier[0], run.eta], dim=-1), phis=torch.cat([earlier[1], run.phis], dim=-1))
+
+
+@dataclass
+class BatchSimulation:
+    """One batch simulated at one stabilisation level and measured (:func:`simulate_samples`).
+
+    Attributes:
+        fields: The store fields of the batch, float32 numpy arrays with a leading batch axis
+            (zeros for diverged samples, whose rows the caller discards), plus
+            ``energy_drift`` (float64 ``(b,)``, see :func:`energy_drift`).
+        diverged: bool ``(b,)``: the sample diverged, or its energy drifted beyond the tolerance.
+        divergence_time: ``(b,)``: when ``simulate`` saw it diverge [s of simulated time,
+            relaxation included]; NaN for the others.
+        energy_removed: ``(b,)``: energy the filter removed, relative to the energy the run
+            started from.
+        periodic: The periodic ``(eta, phis)`` outputs from the start of the record on, each
+            ``(b, n_points, n_steps_out + n_steps_future)``, non-finite after a divergence:
+            where a re-run goes on from.
+        record_survived: bool ``(b,)``: a diverged sample whose record (not its future) is
+            finite and within the energy tolerance (only checked at level 0 with a future).
+    """
+
+    fields: dict[str, np.ndarray]
+    diverged: np.ndarray
+    divergence_time: np.ndarray
+    energy_removed: np.ndarray
+    periodic: tuple[torch.Tensor, torch.Tensor]
+    record_survived: np.ndarray
 
 
 def simulate_samples(
@@ -444,37 +479,26 @@ def simulate_samples(
     samples: Sequence[PlannedSample],
     on_progress: Callable[[float], None] | None = None,
     level: int = 0,
-    record_start: tuple[torch.Tensor, torch.Tensor] | None = None,
-) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, np.ndarray, tuple[torch.Tensor, torch.Tensor]]:
+    resume: tuple[torch.Tensor, torch.Tensor] | None = None,
+) -> BatchSimulation:
     """Simulate one batch of samples of the same Lp at one stabilisation level and measure them.
+
+    A diverged sample is frozen by ``simulate``, so the others are exactly what they would be
+    without it.
 
     Args:
         config: A validated config.
         samples: Samples sharing ``peak_wavelength``.
         on_progress: Called with the fraction of the simulated time done, after each step.
         level: Stabilisation level (0: all modes, no filter; see :func:`stabilization_filter`).
-        record_start: As :func:`simulate_periodic`: go on from this state at the start of
-            the record.
-
-    Returns:
-        ``(fields, diverged, divergence_time, energy_removed, record_start)``: the store fields of the
-        batch (float32 numpy arrays with a leading batch axis; zeros for diverged samples,
-        whose rows the caller discards) plus ``energy_drift`` (float64 ``(b,)``, see
-        :func:`energy_drift`), a bool ``(b,)`` mask of the samples that diverged,
-        their divergence times [s of simulated time, relaxation included] (NaN for the
-        others), the energy the filter removed relative to the run's initial energy
-        ``(b,)``, and the periodic ``(eta, phis)`` at the start of the record, each
-        ``(b, n_points)`` (non-finite for a sample that diverged before it), from which a
-        re-run can go on. A diverged sample is frozen by ``simulate``, so the others are
-        exactly what they would be without it.
+        resume: As :func:`simulate_periodic`: go on from an earlier run's outputs.
     """
     grid = config.grid
     device = torch.device(config.device)
     dtype = getattr(torch, config.dtype)
     n_record, n_future = grid.n_steps_out, grid.n_steps_future
-    run = simulate_periodic(config, samples, on_progress, level, record_start)
+    run = simulate_periodic(config, samples, on_progress, level, resume)
     eta, phis = run.eta, run.phis
-    start_state = (eta[..., 0].clone(), phis[..., 0].clone())
     diverged = run.diverged.numpy().copy()
     divergence_time = run.divergence_time.numpy().copy()
     # a sample that stayed below the energy threshold but still produced non-finite values
@@ -500,6 +524,17 @@ def simulate_samples(
             drift[suspects] = energy_drift(eta[rows], phis[rows], **measure, order=ENERGY_CONFIRM_ORDER).numpy()
         # the run has not diverged, but its invariant is gone
         diverged |= drift > tolerance
+    record_survived = np.zeros_like(diverged)
+    if level == 0 and n_future and diverged.any():
+        # Which failed only in the future: a re-run of those goes on from the record's end.
+        record = (run.eta[..., :n_record], run.phis[..., :n_record])
+        finite_record = torch.stack([torch.isfinite(values).flatten(1).all(dim=1) for values in record]).all(dim=0)
+        candidates = np.flatnonzero(diverged & finite_record.cpu().numpy())
+        if candidates.size and tolerance is not None:
+            rows = torch.as_tensor(candidates, device=eta.device)
+            record_drift = energy_drift(record[0][rows], record[1][rows], **measure, order=ENERGY_CONFIRM_ORDER)
+            candidates = candidates[record_drift.numpy() <= tolerance]
+        record_survived[candidates] = True
     window = slice(0, grid.saved_points)
     fields: dict[str, torch.Tensor] = {}
     if n_future:
@@ -538,7 +573,9 @@ def simulate_samples(
         )
     arrays = {name: values.detach().to("cpu", torch.float32).numpy() for name, values in fields.items()}
     arrays["energy_drift"] = drift
-    return arrays, diverged, divergence_time, run.energy_removed.numpy().copy(), start_state
+    return BatchSimulation(
+        arrays, diverged, divergence_time, run.energy_removed.numpy().copy(), (run.eta, run.phis), record_survived
+    )
 
 
 def _divergence_reason(time_s: float, drift: float, level: int) -> str:
@@ -570,62 +607,65 @@ def _run_batch(
 
     Samples that survive a level are final, so a sample the all-mode run survives is exactly
     the all-mode run of its batch. Only the diverged ones are integrated again, with the next
-    filter, and they go on from the all-mode run's state at the start of the record: their
-    relaxation stays the all-mode one and the filter acts only over the saved record and
-    future (the unfiltered sea is the reference, docs/physics.md). A sample whose all-mode
-    run diverged before the record starts has no such state and starts again from t = 0. A
-    sample that diverges at the last level (or at level 0 with the stabilisation disabled)
-    is dropped.
+    filter, and each goes on from the latest state of its all-mode run that was still sound
+    (the unfiltered sea is the reference, docs/physics.md): from the end of the record if only
+    the future failed (the record stays the all-mode one), else from the start of the record
+    (the relaxation stays the all-mode one). A sample whose all-mode run diverged before the
+    record starts has no such state and starts again from t = 0. A sample that diverges at the
+    last level (or at level 0 with the stabilisation disabled) is dropped.
     """
     last_level = config.physics.stabilization_levels(config.grid, batch[0].peak_wavelength)
     pending = list(batch)
-    # per pending sample: the all-mode (eta, phis) at the start of the record, or None
-    starts: list[tuple[torch.Tensor, torch.Tensor] | None] = [None] * len(pending)
+    # per pending sample: its all-mode outputs up to the one it goes on from, or None (t = 0)
+    resumes: list[tuple[torch.Tensor, torch.Tensor] | None] = [None] * len(pending)
     kept: list[PlannedSample] = []
     parts: list[dict[str, np.ndarray]] = []
     dropped: list[tuple[PlannedSample, str]] = []
     for level in range(last_level + 1):
-        # one run for the samples that go on from the record's start, one for those from t = 0
-        groups = [
-            [i for i, start in enumerate(starts) if start is not None],
-            [i for i, start in enumerate(starts) if start is None],
-        ]
+        # one run per point to go on from: t = 0, the record's start, the record's end
+        resumed_at = [-1 if resume is None else resume[0].shape[-1] for resume in resumes]
+        groups = [[i for i, at in enumerate(resumed_at) if at == point] for point in sorted(set(resumed_at))]
         next_pending: list[PlannedSample] = []
-        next_starts: list[tuple[torch.Tensor, torch.Tensor] | None] = []
-        for rows in filter(None, groups):
+        next_resumes: list[tuple[torch.Tensor, torch.Tensor] | None] = []
+        for rows in groups:
             samples = [pending[i] for i in rows]
-            record_start = None
-            if starts[rows[0]] is not None:
-                record_start = tuple(torch.stack([starts[i][field] for i in rows]) for field in (0, 1))
-            fields, diverged, divergence_time, energy_removed, run_start = simulate_samples(
-                config, samples, on_progress if level == 0 else None, level, record_start
-            )
-            survivors = np.flatnonzero(~diverged)
+            resume = None
+            if resumes[rows[0]] is not None:
+                resume = tuple(torch.stack([resumes[i][field] for i in rows]) for field in (0, 1))
+            run = simulate_samples(config, samples, on_progress if level == 0 else None, level, resume)
+            survivors = np.flatnonzero(~run.diverged)
             if survivors.size:
-                part = {name: values[survivors] for name, values in fields.items()}
+                part = {name: values[survivors] for name, values in run.fields.items()}
                 part["stabilization_level"] = np.full(survivors.size, level, dtype=np.int8)
-                part["energy_removed"] = energy_removed[survivors].astype(np.float64)
+                part["energy_removed"] = run.energy_removed[survivors].astype(np.float64)
                 parts.append(part)
                 kept.extend(samples[i] for i in survivors)
-            for i in np.flatnonzero(diverged):
+            for i in np.flatnonzero(run.diverged):
                 if level == last_level:
-                    reason = _divergence_reason(float(divergence_time[i]), float(fields["energy_drift"][i]), level)
-                    dropped.append((samples[i], reason))
+                    time_s, drift = float(run.divergence_time[i]), float(run.fields["energy_drift"][i])
+                    dropped.append((samples[i], _divergence_reason(time_s, drift, level)))
                     continue
                 next_pending.append(samples[i])
-                if level == 0:
-                    eta, phis = run_start[0][i], run_start[1][i]
-                    usable = bool(torch.isfinite(eta).all() and torch.isfinite(phis).all())
-                    next_starts.append((eta, phis) if usable else None)
-                else:
-                    next_starts.append(starts[rows[i]])
-        pending, starts = next_pending, next_starts
+                next_resumes.append(_resume_point(run, i, config.grid.n_steps_out) if level == 0 else resumes[rows[i]])
+        pending, resumes = next_pending, next_resumes
         if not pending:
             break
     if not kept:
         return _BatchResult([], None, dropped)
     merged = {name: np.concatenate([part[name] for part in parts]) for name in parts[0]}
     return _BatchResult(kept, merged, dropped)
+
+
+def _resume_point(run: BatchSimulation, i: int, n_record: int) -> tuple[torch.Tensor, torch.Tensor] | None:
+    """Sample ``i``'s all-mode outputs up to the one a re-run goes on from (``_run_batch``)."""
+    eta, phis = run.periodic[0][i], run.periodic[1][i]
+    if run.record_survived[i]:
+        last = n_record - 1
+    elif bool(torch.isfinite(eta[..., 0]).all() and torch.isfinite(phis[..., 0]).all()):
+        last = 0
+    else:
+        return None
+    return eta[..., : last + 1].clone(), phis[..., : last + 1].clone()
 
 
 class WorkerError(RuntimeError):
@@ -1000,6 +1040,7 @@ def _raise_terminated(signum: int, frame: object) -> None:
 
 
 __all__ = [
+    "BatchSimulation",
     "CONFIG_DIR",
     "GenerationReport",
     "PlannedSample",
