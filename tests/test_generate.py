@@ -517,25 +517,36 @@ def test_diverged_sample_is_stabilised_and_recorded(tmp_path, monkeypatch, tiny_
             np.testing.assert_array_equal(ours, theirs)
 
 
-def test_a_sample_that_diverges_in_its_record_is_filtered_from_the_record_start_on(
+def test_samples_that_diverge_in_their_record_are_the_all_mode_run_up_to_their_last_passed_check(
     tmp_path, monkeypatch, tiny_config, tiny_reference
 ):
     samples = plan_samples(tiny_config)
     victim = samples[5]
-    victim_eta0, _ = generate.linear_sea_state(
-        victim.peak_wavelength, victim.steepness, nx=64, dx=10.0, depth=500.0, seed=victim.seed
-    )
+    batch = next(batch for batch in plan_batches(tiny_config, samples) if victim in batch)
+    partner = next(s for s in batch if s is not victim)
+    # blow-ups at outputs 20 and 30 of the record (both samples of one batch)
+    blow_up = {victim.index: 20, partner.index: 30}
+    initial = {
+        index: generate.linear_sea_state(
+            sample.peak_wavelength, sample.steepness, nx=64, dx=10.0, depth=500.0, seed=sample.seed
+        )[0]
+        for index, sample in ((s.index, s) for s in (victim, partner))
+    }
     real_simulate = generate.simulate
     calls = []
 
     def diverge_in_the_record(eta0, phis0, **kwargs):
         run = real_simulate(eta0, phis0, **kwargs)
-        calls.append((kwargs.get("spectral_filter") is not None, kwargs["start_time"], eta0.shape[0]))
-        matches = [i for i in range(eta0.shape[0]) if torch.allclose(eta0[i], victim_eta0)]
-        if matches and kwargs.get("spectral_filter") is None:
-            run.diverged[matches] = True
-            run.divergence_time[matches] = float(kwargs["t_out"][20])
-            run.eta[matches, :, 20:] = math.nan
+        filter_start = kwargs.get("filter_start")
+        filter_times = None if filter_start is None else filter_start.tolist()
+        calls.append((kwargs["start_time"], len(kwargs["t_out"]), filter_times))
+        if kwargs.get("spectral_filter") is None:
+            for row in range(eta0.shape[0]):
+                for index, eta in initial.items():
+                    if torch.allclose(eta0[row], eta):
+                        run.diverged[row] = True
+                        run.divergence_time[row] = float(kwargs["t_out"][blow_up[index]])
+                        run.eta[row, :, blow_up[index] :] = math.nan
         return run
 
     monkeypatch.setattr(generate, "simulate", diverge_in_the_record)
@@ -543,22 +554,32 @@ def test_a_sample_that_diverges_in_its_record_is_filtered_from_the_record_start_
     report = generate_dataset(tiny_config, out, progress=False)
     assert report.n_written == 8 and not report.dropped
     relaxation = tiny_config.physics.relaxation_periods * generate.peak_period(150.0, 500.0)
-    # one filtered re-run, of the victim alone, from the start of its record
-    assert [call for call in calls if call[0]] == [(True, pytest.approx(relaxation), 1)]
+    # energy checks every 4 s = 8 outputs: the last ones before the blow-ups are outputs 16 and 24
+    assert round(generate.ENERGY_CHECK_INTERVAL / tiny_config.grid.dt_out) == 8
+    last_sound = {victim.index: 16, partner.index: 24}
+    # one filtered re-run of the two, from output 16, each filtered from its own last check on
+    filtered = [call for call in calls if call[2] is not None]
+    assert len(filtered) == 1
+    start_time, n_outputs, filter_start = filtered[0]
+    assert start_time == pytest.approx(relaxation + 16 * 0.5) and n_outputs == 40 - 16
+    assert sorted(filter_start) == pytest.approx(sorted(relaxation + 0.5 * k for k in last_sound.values()))
     store, reference = WaveStore(out), WaveStore(tiny_reference)
-    assert store.stabilization_level[victim.index] == 1 and store.energy_removed[victim.index] > 0
-    ours, theirs = store.read(victim.index, "eta")["eta"], reference.read(victim.index, "eta")["eta"]
-    scale = np.abs(theirs).max()
-    # the relaxed sea is the all-mode one; the filter's effect grows over the record from zero
-    np.testing.assert_allclose(ours[:, 0], theirs[:, 0], rtol=0, atol=1e-6 * scale)
-    assert np.abs(ours[:, :4] - theirs[:, :4]).max() < np.abs(ours[:, -4:] - theirs[:, -4:]).max()
-    assert 0 < np.abs(ours - theirs).max() < 0.15 * scale
+    for index, last in last_sound.items():
+        assert store.stabilization_level[index] == 1 and store.energy_removed[index] > 0
+        ours, theirs = store.read(index, "eta")["eta"], reference.read(index, "eta")["eta"]
+        scale = np.abs(theirs).max()
+        # the all-mode run up to its last passed check, bit for bit; the filter's effect grows from there
+        np.testing.assert_array_equal(ours[:, : last + 1], theirs[:, : last + 1])
+        assert np.abs(ours[:, last + 1 : last + 3] - theirs[:, last + 1 : last + 3]).max() < np.abs(
+            ours[:, -2:] - theirs[:, -2:]
+        ).max()
+        assert 0 < np.abs(ours - theirs).max() < 0.15 * scale
     for i in range(8):
-        if i != victim.index:
+        if i not in last_sound:
             np.testing.assert_array_equal(store.read(i, "eta")["eta"], reference.read(i, "eta")["eta"])
 
 
-def test_a_sample_that_diverges_only_in_its_future_keeps_its_all_mode_record(tmp_path, monkeypatch):
+def test_a_sample_that_diverges_in_its_future_keeps_its_all_mode_record(tmp_path, monkeypatch):
     config = GenerationConfig.from_dict(merged(TINY, {"grid": {"future_horizon": 5.0}}), "future")
     reference_path = tmp_path / "all_modes.h5"
     generate_dataset(config, reference_path, progress=False)
@@ -587,9 +608,9 @@ def test_a_sample_that_diverges_only_in_its_future_keeps_its_all_mode_record(tmp
     report = generate_dataset(config, out, progress=False)
     assert report.n_written == 8 and not report.dropped
     relaxation = config.physics.relaxation_periods * generate.peak_period(150.0, 500.0)
-    last_record_time = relaxation + (n_record - 1) * config.grid.dt_out
-    # one filtered re-run, of the victim alone, from the last output of its record
-    assert [call for call in calls if call[0]] == [(True, pytest.approx(last_record_time), 11, 1)]
+    # one filtered re-run, of the victim alone, from its last energy check before the blow-up
+    # at output 43 (checks every 8 outputs): output 40, the future's first
+    assert [call for call in calls if call[0]] == [(True, pytest.approx(relaxation + 40 * 0.5), 10, 1)]
     store, reference = WaveStore(out), WaveStore(reference_path)
     assert store.stabilization_level[victim.index] == 1 and store.energy_removed[victim.index] > 0
     ours, theirs = store.read(victim.index), reference.read(victim.index)
@@ -597,7 +618,8 @@ def test_a_sample_that_diverges_only_in_its_future_keeps_its_all_mode_record(tmp
         np.testing.assert_array_equal(ours[name], theirs[name], err_msg=name)  # the all-mode record
     future, all_modes = ours["eta_future"], theirs["eta_future"]
     scale = np.abs(all_modes).max()
-    assert np.abs(future[:, :2] - all_modes[:, :2]).max() < np.abs(future[:, -2:] - all_modes[:, -2:]).max()
+    np.testing.assert_array_equal(future[:, 0], all_modes[:, 0])
+    assert np.abs(future[:, 1:3] - all_modes[:, 1:3]).max() < np.abs(future[:, -2:] - all_modes[:, -2:]).max()
     assert 0 < np.abs(future - all_modes).max() < 0.15 * scale
     for i in range(8):
         if i != victim.index:
@@ -654,18 +676,26 @@ def test_an_energy_drift_is_confirmed_with_the_converged_series_before_it_counts
     batch = plan_batches(tiny_config, plan_samples(tiny_config))[0]
     calls = []
 
-    def measured(eta, phis, *, order=generate.ENERGY_SERIES_ORDER, growth_only=False, **kwargs):
-        calls.append((order, eta.shape[0], growth_only))
+    def measured(eta, phis, *, order=generate.ENERGY_SERIES_ORDER, **kwargs):
+        calls.append((order, eta.shape[0]))
         values = by_series_of_order_8 if order == generate.ENERGY_SERIES_ORDER else [confirmed]
-        return torch.tensor(values[: eta.shape[0]], dtype=torch.float64)
+        # the change at each energy check: 0 at the first, then half of the largest, then it
+        n_checks = len(range(0, eta.shape[-1], kwargs["stride"]))
+        profile = torch.linspace(0.0, 1.0, n_checks, dtype=torch.float64)
+        return torch.tensor(values[: eta.shape[0]], dtype=torch.float64)[:, None] * profile
 
-    monkeypatch.setattr(generate, "energy_drift", measured)
+    monkeypatch.setattr(generate, "energy_change", measured)
     run = generate.simulate_samples(tiny_config, batch, level=level)
     fields, diverged = run.fields, run.diverged
     assert diverged.tolist() == expected_diverged
     # only the sample above the tolerance pays for the converged series, and its value is recorded
-    assert calls == [(generate.ENERGY_SERIES_ORDER, 2, level > 0), (generate.ENERGY_CONFIRM_ORDER, 1, level > 0)]
+    assert calls == [(generate.ENERGY_SERIES_ORDER, 2), (generate.ENERGY_CONFIRM_ORDER, 1)]
     np.testing.assert_allclose(fields["energy_drift"], [by_series_of_order_8[0], confirmed])
+    if level == 0 and expected_diverged[1]:
+        # a stabilised re-run goes on from the last energy check still within the tolerance
+        checks = np.arange(0, 40, 8)
+        passing = checks[confirmed * np.linspace(0.0, 1.0, checks.size) <= 1e-3]
+        assert run.sound_until.tolist() == [-1, passing[-1]]
 
 
 def test_generated_samples_conserve_energy_untouched(tiny_reference):

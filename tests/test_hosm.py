@@ -10,7 +10,14 @@ import torch
 
 from pinowave.physics.constants import GRAVITY, PhysicsInputError
 from pinowave.physics.dispersion import angular_frequency
-from pinowave.physics.hosm import SimulationDiverged, simulate, vertical_velocity, wave_energy, zakharov_rhs
+from pinowave.physics.hosm import (
+    SimulationDiverged,
+    SpectralFilter,
+    simulate,
+    vertical_velocity,
+    wave_energy,
+    zakharov_rhs,
+)
 from pinowave.physics.spectral import spectral_derivative
 from pinowave.physics.spectrum import linear_sea_state
 
@@ -495,6 +502,34 @@ def test_a_run_goes_on_from_a_saved_state_at_its_absolute_time():
     assert (restarted[:, 1] - whole_eta[:, 1]).norm() > 0.3 * nonlinear_effect
 
 
+def test_a_filter_that_starts_later_leaves_the_sample_unfiltered_until_then():
+    # The generator's re-run of a stabilised sample: several samples in one run, each filtered
+    # only from its own time on, must be the unfiltered run up to then and the filtered run
+    # from that state afterwards.
+    eta0, phis0 = linear_sea_state([100.0, 100.0], [0.1, 0.1], nx=64, dx=8.0, depth=60.0, seed=[5, 6])
+    common = {"dx": 8.0, "depth": 60.0, "ramp_time": 4.0, "dt": 0.1, "report": True}
+    # a cutoff inside the spectrum, so that the filter visibly acts within seconds
+    strong = SpectralFilter(cutoff=0.5 * math.pi / 8.0)
+    t_out = [0.0, 3.0, 6.0]
+    unfiltered = simulate(eta0, phis0, t_out=t_out, **common)
+    late = simulate(
+        eta0, phis0, t_out=t_out, spectral_filter=strong, filter_start=torch.tensor([0.0, 3.0]), **common
+    )
+    always = simulate(eta0, phis0, t_out=t_out, spectral_filter=strong, **common)
+    torch.testing.assert_close(late.eta[0], always.eta[0], rtol=0, atol=1e-12)
+    assert float(late.energy_removed[0]) == pytest.approx(float(always.energy_removed[0]), rel=1e-12)
+    torch.testing.assert_close(late.eta[1, :, :2], unfiltered.eta[1, :, :2], rtol=0, atol=1e-12)
+    from_there = simulate(
+        unfiltered.eta[1:, :, 1], unfiltered.phis[1:, :, 1], t_out=[3.0, 6.0], start_time=3.0,
+        spectral_filter=strong, **common,
+    )
+    torch.testing.assert_close(late.eta[1, :, 1:], from_there.eta[0], rtol=0, atol=1e-12)
+    # energy_removed is relative to the energy when the filter started
+    assert float(late.energy_removed[1]) == pytest.approx(float(from_there.energy_removed[0]), rel=1e-9)
+    assert late.energy_removed[1] > 0
+    assert (late.eta[1, :, 2] - unfiltered.eta[1, :, 2]).abs().max() > 1e-3 * unfiltered.eta[1].abs().max()
+
+
 def test_wavenumber_cutoff_equals_a_coarser_grid():
     # Modes above max_wavenumber are dropped, so the run equals one on a grid that resolves
     # exactly the kept modes, spectrally interpolated.
@@ -521,6 +556,11 @@ def test_wavenumber_cutoff_equals_a_coarser_grid():
         ({"t_out": [1.0], "ramp_time": -2.0}, "ramp_time must be"),
         ({"t_out": [1.0], "dt": 0.0}, "dt must be a positive"),
         ({"t_out": [1.0], "max_wavenumber": -1.0}, "max_wavenumber must be"),
+        ({"t_out": [1.0], "filter_start": torch.tensor(0.5)}, "filter_start needs a spectral_filter"),
+        (
+            {"t_out": [1.0], "filter_start": torch.tensor([0.5]), "spectral_filter": SpectralFilter(cutoff=1.0)},
+            r"filter_start .* batch shape \(\) \[s\], got \(1,\)",
+        ),
     ],
 )
 def test_simulate_rejects_bad_arguments(kwargs, message):

@@ -40,7 +40,7 @@ import traceback
 from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional, TextIO
+from typing import NamedTuple, Optional, TextIO
 
 import numpy as np
 import torch
@@ -313,17 +313,16 @@ series costs about 0.7 s per sample at 1 s intervals on the paper grid (30 % of 
 simulation), 0.18 s at 4 s; a slow blow-up grows over tens of seconds."""
 
 
-def energy_drift(
+def energy_change(
     eta: torch.Tensor,
     phis: torch.Tensor,
     *,
     dx: float,
     depth: float,
     stride: int,
-    growth_only: bool = False,
     order: int = ENERGY_SERIES_ORDER,
 ) -> torch.Tensor:
-    """Largest relative change of the wave energy over a run's saved times.
+    """Relative change of the wave energy at every ``stride``-th saved time of a run.
 
     Args:
         eta: Periodic elevation [m], ``(b, nx, nt)``.
@@ -331,12 +330,11 @@ def energy_drift(
         dx: Grid spacing [m].
         depth: Water depth [m].
         stride: Measure every ``stride``-th time (the first one included).
-        growth_only: Count only increases (for filtered runs, which lose energy by design).
         order: Order of the HOSM series of the energy (``ENERGY_SERIES_ORDER`` by default).
 
     Returns:
-        float64 ``(b,)``: max_t (E(t) - E(t_0)) / E(t_0), in absolute value unless
-        ``growth_only``; E from the dealiased series of order ``order``
+        float64 ``(b, ceil(nt / stride))`` on the CPU: (E(t) - E(t_0)) / E(t_0) at the
+        times ``0, stride, 2 stride, ...``, E from the dealiased series of order ``order``
         (``physics.hosm.wave_energy``), evaluated in float64.
     """
     times = torch.arange(0, eta.shape[-1], stride, device=eta.device)
@@ -358,8 +356,47 @@ def energy_drift(
         ],
         dim=-1,
     )
-    change = (energy - energy[:, :1]) / energy[:, :1]
-    return (change if growth_only else change.abs()).amax(dim=-1).cpu()
+    return ((energy - energy[:, :1]) / energy[:, :1]).cpu()
+
+
+def energy_drift(
+    eta: torch.Tensor,
+    phis: torch.Tensor,
+    *,
+    dx: float,
+    depth: float,
+    stride: int,
+    growth_only: bool = False,
+    order: int = ENERGY_SERIES_ORDER,
+) -> torch.Tensor:
+    """Largest relative change of the wave energy over a run's saved times.
+
+    Args:
+        eta, phis, dx, depth, stride, order: As :func:`energy_change`.
+        growth_only: Count only increases (for filtered runs, which lose energy by design).
+
+    Returns:
+        float64 ``(b,)``: max_t (E(t) - E(t_0)) / E(t_0) of :func:`energy_change`, in absolute
+        value unless ``growth_only``.
+    """
+    change = energy_change(eta, phis, dx=dx, depth=depth, stride=stride, order=order)
+    return (change if growth_only else change.abs()).amax(dim=-1)
+
+
+class Resume(NamedTuple):
+    """Where the re-runs of a batch's diverged samples go on from (``_run_batch``).
+
+    Attributes:
+        eta: Their periodic elevation of the all-mode run [m], ``(b, n_points, n_outputs)``,
+            from the record's start on (non-finite after a divergence).
+        phis: Their surface potential [m^2/s], the same.
+        last_sound: int64 ``(b,)``: each sample's last output that passed the generator's
+            check (``BatchSimulation.sound_until``).
+    """
+
+    eta: torch.Tensor
+    phis: torch.Tensor
+    last_sound: torch.Tensor
 
 
 def simulate_periodic(
@@ -367,7 +404,7 @@ def simulate_periodic(
     samples: Sequence[PlannedSample],
     on_progress: Callable[[float], None] | None = None,
     level: int = 0,
-    resume: tuple[torch.Tensor, torch.Tensor] | None = None,
+    resume: Resume | None = None,
 ) -> SimulationReport:
     """The HOSM run of a batch of samples of the same Lp on the whole periodic domain.
 
@@ -381,10 +418,10 @@ def simulate_periodic(
         samples: Samples sharing ``peak_wavelength`` and ``physics.batch_key`` (``plan_batches``).
         on_progress: Called with the fraction of the simulated time done, after each step.
         level: Stabilisation level (0: all modes, no filter).
-        resume: Periodic ``(eta, phis)`` outputs of these samples from an earlier run, each
-            ``(b, n_points, k + 1)``: its outputs 0 .. k from the start of the record on. The
-            run goes on from output k (at its absolute time, the ramp included) instead of
-            relaxing the initial linear sea again, and outputs 0 .. k - 1 are those given.
+        resume: These samples' outputs of an earlier run and the last output at which each
+            was still sound (``_run_batch``): the run goes on from the earliest of those
+            outputs, at its absolute time (the ramp included), and each sample's filter acts
+            from its own last sound output on; outputs up to it are the earlier run's.
 
     Returns:
         ``simulate``'s report: fields ``(b, n_points, n_steps_out + n_steps_future)`` in the
@@ -402,10 +439,12 @@ def simulate_periodic(
     tp = peak_period(lp, config.depth)
     relaxation = config.physics.relaxation_periods * tp
     t_out = relaxation + grid.dt_out * torch.arange(grid.n_steps_out + grid.n_steps_future, dtype=torch.float64)
-    resumed_at = 0 if resume is None else resume[0].shape[-1] - 1
+    resumed_at = 0 if resume is None else int(resume.last_sound.min())
+    filter_start = None
     if resume is not None:
-        eta0, phis0 = resume[0][..., -1], resume[1][..., -1]
+        eta0, phis0 = resume.eta[..., resumed_at], resume.phis[..., resumed_at]
         start_time = float(t_out[resumed_at])
+        filter_start = t_out[resume.last_sound]
     else:
         start_time = 0.0
         eta0, phis0 = linear_sea_state(
@@ -438,12 +477,18 @@ def simulate_periodic(
         spectral_filter=stabilization_filter(config, lp, level),
         report=True,
         start_time=start_time,
+        filter_start=filter_start,
     )
-    if resumed_at == 0:
+    if resume is None:
         return run
-    # The first output of the run is the state it started from, output k of the earlier run.
-    earlier = [values[..., :resumed_at].to(run.eta.dtype) for values in resume]
-    return run._replace(eta=torch.cat([earlier[0], run.eta], dim=-1), phis=torch.cat([earlier[1], run.phis], dim=-1))
+    # Up to its last sound output a sample is the earlier run (the re-run computed it again).
+    earlier = torch.arange(len(t_out), device=run.eta.device)[None, :] <= resume.last_sound.to(run.eta.device)[:, None]
+    eta, phis = (
+        torch.where(earlier[:, None, :], before.to(new.dtype), torch.cat([before[..., :resumed_at], new], dim=-1))
+        for before, new in ((resume.eta, run.eta), (resume.phis, run.phis))
+    )
+    return run._replace(eta=eta, phis=phis)
+
 
 
 @dataclass
@@ -462,8 +507,10 @@ class BatchSimulation:
         periodic: The periodic ``(eta, phis)`` outputs from the start of the record on, each
             ``(b, n_points, n_steps_out + n_steps_future)``, non-finite after a divergence:
             where a re-run goes on from.
-        record_survived: bool ``(b,)``: a diverged sample whose record (not its future) is
-            finite and within the energy tolerance (only checked at level 0 with a future).
+        sound_until: int ``(b,)``: for a diverged sample at level 0, the last output (counted
+            from the record's start) at which its run still passed the generator's check: an
+            energy check (every ``ENERGY_CHECK_INTERVAL`` s) within the tolerance, with every
+            output up to it finite. -1 where none did (and for the other samples).
     """
 
     fields: dict[str, np.ndarray]
@@ -471,7 +518,7 @@ class BatchSimulation:
     divergence_time: np.ndarray
     energy_removed: np.ndarray
     periodic: tuple[torch.Tensor, torch.Tensor]
-    record_survived: np.ndarray
+    sound_until: np.ndarray
 
 
 def simulate_samples(
@@ -479,7 +526,7 @@ def simulate_samples(
     samples: Sequence[PlannedSample],
     on_progress: Callable[[float], None] | None = None,
     level: int = 0,
-    resume: tuple[torch.Tensor, torch.Tensor] | None = None,
+    resume: Resume | None = None,
 ) -> BatchSimulation:
     """Simulate one batch of samples of the same Lp at one stabilisation level and measure them.
 
@@ -502,39 +549,42 @@ def simulate_samples(
     diverged = run.diverged.numpy().copy()
     divergence_time = run.divergence_time.numpy().copy()
     # a sample that stayed below the energy threshold but still produced non-finite values
-    finite = (torch.isfinite(eta).flatten(1).all(dim=1) & torch.isfinite(phis).flatten(1).all(dim=1)).cpu().numpy()
-    diverged |= ~finite
-    # Diverged rows are NaN; zero them so that the measurements below stay finite (discarded).
-    bad = torch.as_tensor(diverged, device=eta.device)
-    eta, phis = eta.masked_fill(bad[:, None, None], 0.0), phis.masked_fill(bad[:, None, None], 0.0)
-    measure = {
-        "dx": grid.dx,
-        "depth": config.depth,
-        "stride": max(1, round(ENERGY_CHECK_INTERVAL / grid.dt_out)),
-        "growth_only": level > 0,
-    }
-    drift = energy_drift(eta, phis, **measure).numpy()
-    drift[diverged] = math.nan
+    finite_outputs = (torch.isfinite(eta).all(dim=1) & torch.isfinite(phis).all(dim=1)).cpu().numpy()
+    diverged |= ~finite_outputs.all(axis=1)
+    blew_up = diverged.copy()
+    # Zero the NaN outputs of blown-up samples so that the measurements below stay finite.
+    eta, phis = torch.nan_to_num(eta, nan=0.0), torch.nan_to_num(phis, nan=0.0)
+    stride = max(1, round(ENERGY_CHECK_INTERVAL / grid.dt_out))
+    measure = {"dx": grid.dx, "depth": config.depth, "stride": stride}
+    change = energy_change(eta, phis, **measure).numpy()
+    # filtered runs lose energy by design: only a growth counts there
+    size = change if level > 0 else np.abs(change)
     stabilization = config.physics.stabilization
     tolerance = stabilization.growth_tolerance if level > 0 else stabilization.energy_tolerance
     if tolerance is not None:
-        suspects = np.flatnonzero(drift > tolerance)
+        suspects = np.flatnonzero(~blew_up & (size.max(axis=1) > tolerance))
         if suspects.size:
             rows = torch.as_tensor(suspects, device=eta.device)
-            drift[suspects] = energy_drift(eta[rows], phis[rows], **measure, order=ENERGY_CONFIRM_ORDER).numpy()
+            change[suspects] = energy_change(eta[rows], phis[rows], **measure, order=ENERGY_CONFIRM_ORDER).numpy()
+            size = change if level > 0 else np.abs(change)
+    drift = size.max(axis=1)
+    drift[blew_up] = math.nan
+    if tolerance is not None:
         # the run has not diverged, but its invariant is gone
         diverged |= drift > tolerance
-    record_survived = np.zeros_like(diverged)
-    if level == 0 and n_future and diverged.any():
-        # Which failed only in the future: a re-run of those goes on from the record's end.
-        record = (run.eta[..., :n_record], run.phis[..., :n_record])
-        finite_record = torch.stack([torch.isfinite(values).flatten(1).all(dim=1) for values in record]).all(dim=0)
-        candidates = np.flatnonzero(diverged & finite_record.cpu().numpy())
-        if candidates.size and tolerance is not None:
-            rows = torch.as_tensor(candidates, device=eta.device)
-            record_drift = energy_drift(record[0][rows], record[1][rows], **measure, order=ENERGY_CONFIRM_ORDER)
-            candidates = candidates[record_drift.numpy() <= tolerance]
-        record_survived[candidates] = True
+    sound_until = np.full(len(samples), -1)
+    if level == 0:
+        n_outputs = eta.shape[-1]
+        checks = np.arange(0, n_outputs, stride)
+        limit = math.inf if tolerance is None else tolerance
+        for i in np.flatnonzero(diverged):
+            failed_checks = checks[~finite_outputs[i, checks] | (size[i] > limit)]
+            first_failure = min(
+                n_outputs if finite_outputs[i].all() else int(np.argmin(finite_outputs[i])),
+                int(failed_checks[0]) if failed_checks.size else n_outputs,
+            )
+            passed = checks[checks < first_failure]
+            sound_until[i] = passed[-1] if passed.size else -1
     window = slice(0, grid.saved_points)
     fields: dict[str, torch.Tensor] = {}
     if n_future:
@@ -574,7 +624,7 @@ def simulate_samples(
     arrays = {name: values.detach().to("cpu", torch.float32).numpy() for name, values in fields.items()}
     arrays["energy_drift"] = drift
     return BatchSimulation(
-        arrays, diverged, divergence_time, run.energy_removed.numpy().copy(), (run.eta, run.phis), record_survived
+        arrays, diverged, divergence_time, run.energy_removed.numpy().copy(), (run.eta, run.phis), sound_until
     )
 
 
@@ -607,31 +657,30 @@ def _run_batch(
 
     Samples that survive a level are final, so a sample the all-mode run survives is exactly
     the all-mode run of its batch. Only the diverged ones are integrated again, with the next
-    filter, and each goes on from the latest state of its all-mode run that was still sound
-    (the unfiltered sea is the reference, docs/physics.md): from the end of the record if only
-    the future failed (the record stays the all-mode one), else from the start of the record
-    (the relaxation stays the all-mode one). A sample whose all-mode run diverged before the
-    record starts has no such state and starts again from t = 0. A sample that diverges at the
-    last level (or at level 0 with the stabilisation disabled) is dropped.
+    filter, and each stays its all-mode run for as long as that run passed the generator's
+    check: the filter acts from the last energy check within the tolerance on (the unfiltered
+    sea is the reference, docs/physics.md). They go on together, in one run from the earliest
+    of those points. A sample whose all-mode run failed before the record starts starts again
+    from t = 0, in a run of its own. A sample that diverges at the last level (or at level 0
+    with the stabilisation disabled) is dropped.
     """
     last_level = config.physics.stabilization_levels(config.grid, batch[0].peak_wavelength)
     pending = list(batch)
-    # per pending sample: its all-mode outputs up to the one it goes on from, or None (t = 0)
-    resumes: list[tuple[torch.Tensor, torch.Tensor] | None] = [None] * len(pending)
+    # per pending sample: (eta, phis, last sound output) of its all-mode run, or None (t = 0)
+    resumes: list[tuple[torch.Tensor, torch.Tensor, int] | None] = [None] * len(pending)
     kept: list[PlannedSample] = []
     parts: list[dict[str, np.ndarray]] = []
     dropped: list[tuple[PlannedSample, str]] = []
     for level in range(last_level + 1):
-        # one run per point to go on from: t = 0, the record's start, the record's end
-        resumed_at = [-1 if resume is None else resume[0].shape[-1] for resume in resumes]
-        groups = [[i for i, at in enumerate(resumed_at) if at == point] for point in sorted(set(resumed_at))]
+        groups = [[i for i, r in enumerate(resumes) if r is not None], [i for i, r in enumerate(resumes) if r is None]]
         next_pending: list[PlannedSample] = []
-        next_resumes: list[tuple[torch.Tensor, torch.Tensor] | None] = []
-        for rows in groups:
+        next_resumes: list[tuple[torch.Tensor, torch.Tensor, int] | None] = []
+        for rows in filter(None, groups):
             samples = [pending[i] for i in rows]
             resume = None
             if resumes[rows[0]] is not None:
-                resume = tuple(torch.stack([resumes[i][field] for i in rows]) for field in (0, 1))
+                eta, phis, last = zip(*(resumes[i] for i in rows))
+                resume = Resume(torch.stack(eta), torch.stack(phis), torch.tensor(last))
             run = simulate_samples(config, samples, on_progress if level == 0 else None, level, resume)
             survivors = np.flatnonzero(~run.diverged)
             if survivors.size:
@@ -646,7 +695,14 @@ def _run_batch(
                     dropped.append((samples[i], _divergence_reason(time_s, drift, level)))
                     continue
                 next_pending.append(samples[i])
-                next_resumes.append(_resume_point(run, i, config.grid.n_steps_out) if level == 0 else resumes[rows[i]])
+                if level > 0:
+                    next_resumes.append(resumes[rows[i]])
+                elif run.sound_until[i] < 0:
+                    next_resumes.append(None)
+                else:
+                    # clones: a row of the batch's outputs would keep all of them in memory
+                    eta, phis = run.periodic[0][i].clone(), run.periodic[1][i].clone()
+                    next_resumes.append((eta, phis, int(run.sound_until[i])))
         pending, resumes = next_pending, next_resumes
         if not pending:
             break
@@ -654,18 +710,6 @@ def _run_batch(
         return _BatchResult([], None, dropped)
     merged = {name: np.concatenate([part[name] for part in parts]) for name in parts[0]}
     return _BatchResult(kept, merged, dropped)
-
-
-def _resume_point(run: BatchSimulation, i: int, n_record: int) -> tuple[torch.Tensor, torch.Tensor] | None:
-    """Sample ``i``'s all-mode outputs up to the one a re-run goes on from (``_run_batch``)."""
-    eta, phis = run.periodic[0][i], run.periodic[1][i]
-    if run.record_survived[i]:
-        last = n_record - 1
-    elif bool(torch.isfinite(eta[..., 0]).all() and torch.isfinite(phis[..., 0]).all()):
-        last = 0
-    else:
-        return None
-    return eta[..., : last + 1].clone(), phis[..., : last + 1].clone()
 
 
 class WorkerError(RuntimeError):
@@ -1041,6 +1085,8 @@ def _raise_terminated(signum: int, frame: object) -> None:
 
 __all__ = [
     "BatchSimulation",
+    "Resume",
+    "energy_change",
     "CONFIG_DIR",
     "GenerationReport",
     "PlannedSample",

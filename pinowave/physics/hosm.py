@@ -560,8 +560,20 @@ def _check_simulation_arguments(
     max_wavenumber: float | None,
     spectral_filter: SpectralFilter | None = None,
     start_time: float = 0.0,
+    filter_start: torch.Tensor | None = None,
 ) -> list[float]:
     _check_common("simulate", eta0, phis0, dx, depth, order)
+    if filter_start is not None and (
+        spectral_filter is None
+        or not isinstance(filter_start, torch.Tensor)
+        or filter_start.shape != eta0.shape[:-1]
+        or not bool(torch.isfinite(filter_start).all())
+    ):
+        raise PhysicsInputError(
+            "simulate: filter_start needs a spectral_filter and must be a finite tensor of the batch shape "
+            f"{tuple(eta0.shape[:-1])} [s], got "
+            f"{tuple(filter_start.shape) if isinstance(filter_start, torch.Tensor) else type(filter_start).__name__}"
+        )
     if (
         isinstance(start_time, bool)
         or not isinstance(start_time, (int, float))
@@ -636,6 +648,7 @@ def simulate(
     spectral_filter: SpectralFilter | None = None,
     report: bool = False,
     start_time: float = 0.0,
+    filter_start: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor] | SimulationReport:
     """Evolve (eta, Phi^s) by the HOSM Zakharov equations (paper Eqs. 1-2), periodic in x.
 
@@ -677,6 +690,10 @@ def simulate(
         start_time: Simulated time [s] of ``eta0`` and ``phis0``, so that a run can go on
             from a state of an earlier one: the ramp is evaluated at the absolute time and
             ``t_out`` starts at ``start_time`` or later.
+        filter_start: Simulated time [s] from which ``spectral_filter`` acts, per sample
+            (float64, the batch shape of ``eta0``): the steps that start before it are
+            unfiltered, so a sample is its unfiltered run up to then. Default: from
+            ``start_time`` on, for every sample.
 
     Returns:
         ``(eta, phis)``, each ``(..., nx, len(t_out))``, dtype and device of ``eta0``, or a
@@ -690,7 +707,8 @@ def simulate(
             batch indices and the message names them and the time.
     """
     times = _check_simulation_arguments(
-        eta0, phis0, dx, depth, order, t_out, ramp_time, truncation, dt, max_wavenumber, spectral_filter, start_time
+        eta0, phis0, dx, depth, order, t_out, ramp_time, truncation, dt, max_wavenumber, spectral_filter, start_time,
+        filter_start,
     )
     nx = eta0.shape[-1]
     batch_shape = eta0.shape[:-1]
@@ -709,6 +727,10 @@ def simulate(
         filter_factors = _interleaved(spectral_filter.factors(operator.k))
         # energy of mode j scales with sigma_j^2: this fraction of it goes per step
         removed_fraction = 1.0 - spectral_filter.factors(operator.k).square()
+    # per sample: when its filter starts (None: at once), and its energy then (energy_removed)
+    filter_times = None if filter_start is None else filter_start.reshape(-1).to(torch.float64).tolist()
+    filtered = torch.full((n_samples,), filter_start is None, dtype=torch.bool, device=state.device)
+    filtered_from_energy = initial_energy.clone()
     time = float(start_time)
     steps_taken = 0
     for output_index, target in enumerate(times):
@@ -721,12 +743,25 @@ def simulate(
             half, full = propagators[step]
             start = time
             for index in range(n_steps):
-                state = _lawson_rk4_step(operator, state, start + index * step, step, half, full, ramp_time)
-                if spectral_filter is not None:
+                step_start = start + index * step
+                if filter_times is not None and not bool(filtered.all()):
+                    # 1e-9 s: a start on an output time is reached by sums of steps, not exactly
+                    starting = [t <= step_start + 1e-9 for t in filter_times]
+                    newly = torch.tensor(starting, device=state.device) & ~filtered
+                    if bool(newly.any()):
+                        filtered_from_energy[newly] = operator.quadratic_energy(state)[newly]
+                        filtered |= newly
+                state = _lawson_rk4_step(operator, state, step_start, step, half, full, ramp_time)
+                if spectral_filter is not None and bool(filtered.any()):
                     power = state.square().sum(-1)  # (batch, 2, n_modes)
                     density = GRAVITY * power[:, 0] + operator.omega.square() / GRAVITY * power[:, 1]
-                    energy_removed += (operator.energy_weights * removed_fraction * density).sum(-1)
-                    state.mul_(filter_factors)
+                    removed = (operator.energy_weights * removed_fraction * density).sum(-1)
+                    if bool(filtered.all()):
+                        energy_removed += removed
+                        state.mul_(filter_factors)
+                    else:
+                        energy_removed += torch.where(filtered, removed, 0.0)
+                        state[filtered] *= filter_factors
                 time = start + (index + 1) * step if index + 1 < n_steps else target
                 steps_taken += 1
                 if steps_taken % DIVERGENCE_CHECK_INTERVAL == 0 or index + 1 == n_steps:
@@ -754,7 +789,7 @@ def simulate(
         phis,
         diverged.cpu().reshape(batch_shape),
         divergence_time.reshape(batch_shape),
-        (energy_removed / initial_energy).to(torch.float64).cpu().reshape(batch_shape),
+        (energy_removed / filtered_from_energy).to(torch.float64).cpu().reshape(batch_shape),
     )
 
 
