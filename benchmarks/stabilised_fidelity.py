@@ -7,9 +7,12 @@ wavelengths (``simulate_periodic`` at level 0: the generator's own run, in the c
 dtype, in batches of one Lp, step and order) and prints, per file, the SSP of the stored
 eta against it on the saved window, over the record and over the future. The all-mode
 run of a stabilised sample may diverge: its SSP is then taken over the outputs before it
-diverged, and the sample is counted as such.
+diverged, and the sample is counted as such. It also prints for how long each stored sample
+is its all-mode run bit for bit, from the record's start on (the generator keeps the all-mode
+run up to its last passed energy check).
 
-    python benchmarks/stabilised_fidelity.py data/paper.h5 data/paper_rerun_t0.h5 --lps 100 150 200
+    python benchmarks/stabilised_fidelity.py data/paper.h5 data/paper_recordend.h5 \
+        data/paper_recordstart.h5 --lps 100 150 200
 
 The files must be generated from the same config (the first file's); a sample counts when
 the first file stabilised it.
@@ -35,6 +38,12 @@ def finite_ssp(stored: np.ndarray, reference: torch.Tensor) -> float:
     if not bool(finite.any()):
         return math.nan
     return float(ssp(torch.from_numpy(stored).double()[:, finite], reference[:, finite].double()))
+
+
+def exact_span(stored: np.ndarray, reference: torch.Tensor) -> int:
+    """How many outputs ``(nx, nt)`` from the first on ``stored`` equals ``reference`` bit for bit."""
+    same = (torch.from_numpy(stored) == reference.to(torch.float32)).all(dim=0)
+    return int(same.numel() if bool(same.all()) else int(torch.argmin(same.int())))
 
 
 def main() -> None:
@@ -67,10 +76,12 @@ def main() -> None:
                 values = []
                 for store in stores:
                     record = store.read(sample.index, ["eta", "eta_future"])
+                    both = np.concatenate([record["eta"], record["eta_future"]], axis=-1)
                     values.append(
                         (
                             finite_ssp(record["eta"], reference[:, :n_record]),
                             finite_ssp(record["eta_future"], reference[:, n_record:]),
+                            exact_span(both, reference) * config.grid.dt_out,
                         )
                     )
                 rows.append((sample, bool(run.diverged[row]), values))
@@ -83,9 +94,20 @@ def main() -> None:
             f"  {path}: record median {np.nanmedian(record):.3f} max {np.nanmax(record):.3f}; "
             f"future median {np.nanmedian(future):.3f} max {np.nanmax(future):.3f}"
         )
+        span = np.array([values[column][2] for _, _, values in rows])
+        exact = record == 0
+        print(
+            f"    the all-mode run bit for bit from the record's start on: median {np.median(span):.1f} s "
+            f"(0 s on {int((span == 0).sum())}); the whole record on {int(exact.sum())}"
+        )
+        if exact.any() and not exact.all():
+            print(
+                f"    the other {int((~exact).sum())}: record median {np.nanmedian(record[~exact]):.3f} "
+                f"max {np.nanmax(record[~exact]):.3f}, future median {np.nanmedian(future[~exact]):.3f}"
+            )
     print(f"all-mode runs that diverged: {sum(diverged for _, diverged, _ in rows)} of {len(rows)}")
     for sample, diverged, values in rows:
-        cells = "  ".join(f"{a:.3f} / {b:.3f}" for a, b in values)
+        cells = "  ".join(f"{a:.3f} / {b:.3f} ({c:.0f} s)" for a, b, c in values)
         flag = " (all-mode run diverged)" if diverged else ""
         print(
             f"  sample {sample.index}: Lp {sample.peak_wavelength:g} m, eps {sample.steepness:.2f}, "

@@ -138,8 +138,9 @@ class StabilizationConfig:
     """Per-sample fallback for steep seas that diverge with all modes (docs/physics.md).
 
     A sample is first simulated without any filter; only if it diverges is it simulated
-    again at level 1, from the all-mode run's state at the start of the record (from t = 0
-    if that run diverged during the relaxation), with the Hou & Li (2007) filter
+    again at level 1 with the Hou & Li (2007) filter, which acts from the all-mode run's
+    last passed energy check on (the sample is its all-mode run up to there; from t = 0 if
+    that run diverged during the relaxation): the filter
     exp(-filter_strength (k / k_1)^filter_order) applied to every mode after each step,
     k_1 = the largest simulated wavenumber; if it diverges again, at level 2 with
     k_2 = cutoff_ratio k_1, and so on up to ``levels``. A sample that still diverges is

@@ -281,8 +281,9 @@ class SimulationReport(NamedTuple):
         divergence_time: float64 ``(...)``: simulated time [s] at which it was detected,
             NaN for the samples that did not diverge.
         energy_removed: float64 ``(...)``: quadratic (linear-theory) energy the spectral
-            filter removed over the run, relative to the initial quadratic energy (0 without
-            a filter).
+            filter removed over the run, relative to the quadratic energy when the filter
+            started acting on the sample (at the start, unless ``filter_start``; 0 without a
+            filter).
     """
 
     eta: torch.Tensor
