@@ -11,8 +11,7 @@ diverged, and the sample is counted as such. It also prints for how long each st
 is its all-mode run bit for bit, from the record's start on (the generator keeps the all-mode
 run up to its last passed energy check).
 
-    python benchmarks/stabilised_fidelity.py data/paper.h5 data/paper_recordend.h5 \
-        data/paper_recordstart.h5 --lps 100 150 200
+    python benchmarks/stabilised_fidelity.py data/paper.h5 [EARLIER.h5 ...] --lps 100 150 200
 
 The files must be generated from the same config (the first file's); a sample counts when
 the first file stabilised it.
