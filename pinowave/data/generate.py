@@ -481,7 +481,8 @@ def simulate_periodic(
     )
     if resume is None:
         return run
-    # Up to its last sound output a sample is the earlier run (the re-run computed it again).
+    # Up to its last sound output a sample is the earlier run: the re-run computed it again,
+    # but only to round-off (it starts from saved fields, whose rfft is not the exact state).
     earlier = torch.arange(len(t_out), device=run.eta.device)[None, :] <= resume.last_sound.to(run.eta.device)[:, None]
     eta, phis = (
         torch.where(earlier[:, None, :], before.to(new.dtype), torch.cat([before[..., :resumed_at], new], dim=-1))
@@ -502,8 +503,8 @@ class BatchSimulation:
         diverged: bool ``(b,)``: the sample diverged, or its energy drifted beyond the tolerance.
         divergence_time: ``(b,)``: when ``simulate`` saw it diverge [s of simulated time,
             relaxation included]; NaN for the others.
-        energy_removed: ``(b,)``: energy the filter removed, relative to the energy the run
-            started from.
+        energy_removed: ``(b,)``: energy the filter removed, relative to each sample's
+            quadratic energy when its filter started (``simulate(filter_start=...)``).
         periodic: The periodic ``(eta, phis)`` outputs from the start of the record on, each
             ``(b, n_points, n_steps_out + n_steps_future)``, non-finite after a divergence:
             where a re-run goes on from.
@@ -552,8 +553,9 @@ def simulate_samples(
     finite_outputs = (torch.isfinite(eta).all(dim=1) & torch.isfinite(phis).all(dim=1)).cpu().numpy()
     diverged |= ~finite_outputs.all(axis=1)
     blew_up = diverged.copy()
-    # Zero the NaN outputs of blown-up samples so that the measurements below stay finite.
-    eta, phis = torch.nan_to_num(eta, nan=0.0), torch.nan_to_num(phis, nan=0.0)
+    # Zero the non-finite outputs of blown-up samples so that the measurements below stay finite.
+    eta = torch.nan_to_num(eta, nan=0.0, posinf=0.0, neginf=0.0)
+    phis = torch.nan_to_num(phis, nan=0.0, posinf=0.0, neginf=0.0)
     stride = max(1, round(ENERGY_CHECK_INTERVAL / grid.dt_out))
     measure = {"dx": grid.dx, "depth": config.depth, "stride": stride}
     change = energy_change(eta, phis, **measure).numpy()
