@@ -698,6 +698,41 @@ def test_an_energy_drift_is_confirmed_with_the_converged_series_before_it_counts
         assert run.sound_until.tolist() == [-1, passing[-1]]
 
 
+def test_the_last_passed_check_of_a_blown_up_run_is_judged_by_the_converged_series(monkeypatch, tiny_config):
+    batch = plan_batches(tiny_config, plan_samples(tiny_config))[0][:2]
+    real_simulate = generate.simulate
+    blow_up = 30  # outputs from the record's start; energy checks at 0, 8, 16, 24, 32
+
+    def blow_up_the_second(eta0, phis0, **kwargs):
+        run = real_simulate(eta0, phis0, **kwargs)
+        run.diverged[1] = True
+        run.divergence_time[1] = float(kwargs["t_out"][blow_up])
+        run.eta[1, :, blow_up:] = math.nan
+        return run
+
+    # the 8th-order series sees the tolerance (1e-3) crossed at the check of output 16, the
+    # converged one only after the blow-up
+    by_order = {
+        generate.ENERGY_SERIES_ORDER: [0.0, 5e-4, 2e-3, 3e-3, 0.5],
+        generate.ENERGY_CONFIRM_ORDER: [0.0, 2e-4, 5e-4, 8e-4, 0.5],
+    }
+    calls = []
+
+    def measured(eta, phis, *, order=generate.ENERGY_SERIES_ORDER, **kwargs):
+        calls.append((order, eta.shape[0]))
+        profile = torch.tensor(by_order[order], dtype=torch.float64)
+        rows = [torch.zeros_like(profile)] * (eta.shape[0] - 1) + [profile]
+        return torch.stack(rows)
+
+    monkeypatch.setattr(generate, "simulate", blow_up_the_second)
+    monkeypatch.setattr(generate, "energy_change", measured)
+    run = generate.simulate_samples(tiny_config, batch, level=0)
+    assert run.diverged.tolist() == [False, True]
+    assert calls == [(generate.ENERGY_SERIES_ORDER, 2), (generate.ENERGY_CONFIRM_ORDER, 1)]
+    # the last check before the blow-up within the tolerance of the converged series
+    assert run.sound_until.tolist() == [-1, 24]
+
+
 def test_generated_samples_conserve_energy_untouched(tiny_reference):
     # the tiny design is gentle (epsilon <= 0.08): no stabilisation acts and the energy of
     # every sample is an invariant of its saved record

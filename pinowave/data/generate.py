@@ -563,8 +563,16 @@ def simulate_samples(
     size = change if level > 0 else np.abs(change)
     stabilization = config.physics.stabilization
     tolerance = stabilization.growth_tolerance if level > 0 else stabilization.energy_tolerance
+    n_outputs = eta.shape[-1]
+    checks = np.arange(0, n_outputs, stride)
+    # a check is a measurement of the sea only while every output up to it is finite
+    before_blow_up = np.logical_and.accumulate(finite_outputs, axis=1)[:, checks]
+    if level > 0:
+        # a filtered run that blew up goes to the next level whatever its checks say
+        before_blow_up[blew_up] = False
     if tolerance is not None:
-        suspects = np.flatnonzero(~blew_up & (size.max(axis=1) > tolerance))
+        # the converged series decides, also where a blown-up run's last passed check lies
+        suspects = np.flatnonzero(np.where(before_blow_up, size, 0.0).max(axis=1) > tolerance)
         if suspects.size:
             rows = torch.as_tensor(suspects, device=eta.device)
             change[suspects] = energy_change(eta[rows], phis[rows], **measure, order=ENERGY_CONFIRM_ORDER).numpy()
@@ -576,8 +584,6 @@ def simulate_samples(
         diverged |= drift > tolerance
     sound_until = np.full(len(samples), -1)
     if level == 0:
-        n_outputs = eta.shape[-1]
-        checks = np.arange(0, n_outputs, stride)
         limit = math.inf if tolerance is None else tolerance
         for i in np.flatnonzero(diverged):
             failed_checks = checks[~finite_outputs[i, checks] | (size[i] > limit)]
