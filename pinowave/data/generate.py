@@ -585,14 +585,9 @@ def simulate_samples(
     sound_until = np.full(len(samples), -1)
     if level == 0:
         limit = math.inf if tolerance is None else tolerance
-        for i in np.flatnonzero(diverged):
-            failed_checks = checks[~finite_outputs[i, checks] | (size[i] > limit)]
-            first_failure = min(
-                n_outputs if finite_outputs[i].all() else int(np.argmin(finite_outputs[i])),
-                int(failed_checks[0]) if failed_checks.size else n_outputs,
-            )
-            passed = checks[checks < first_failure]
-            sound_until[i] = passed[-1] if passed.size else -1
+        # a check passes while it and every check before it measure the sea within the tolerance
+        passed = np.logical_and.accumulate(before_blow_up & ~(size > limit), axis=1).sum(axis=1)
+        sound_until = np.where(diverged & (passed > 0), checks[np.maximum(passed - 1, 0)], -1)
     window = slice(0, grid.saved_points)
     fields: dict[str, torch.Tensor] = {}
     if n_future:

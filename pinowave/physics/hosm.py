@@ -728,9 +728,11 @@ def simulate(
         filter_factors = _interleaved(spectral_filter.factors(operator.k))
         # energy of mode j scales with sigma_j^2: this fraction of it goes per step
         removed_fraction = 1.0 - spectral_filter.factors(operator.k).square()
-    # per sample: when its filter starts (None: at once), and its energy then (energy_removed)
-    filter_times = None if filter_start is None else filter_start.reshape(-1).to(torch.float64).tolist()
-    filtered = torch.full((n_samples,), filter_start is None, dtype=torch.bool, device=state.device)
+    # per sample: when its filter starts (None: at once), and its energy then (energy_removed);
+    # the mask is kept on the host too, so that a step on a GPU does not wait to read it
+    filter_times = None if filter_start is None else filter_start.reshape(-1).to("cpu", torch.float64)
+    filtered_on_host = torch.full((n_samples,), filter_start is None, dtype=torch.bool)
+    filtered = filtered_on_host.to(state.device)
     filtered_from_energy = initial_energy.clone()
     time = float(start_time)
     steps_taken = 0
@@ -745,19 +747,20 @@ def simulate(
             start = time
             for index in range(n_steps):
                 step_start = start + index * step
-                if filter_times is not None and not bool(filtered.all()):
+                if filter_times is not None and not bool(filtered_on_host.all()):
                     # 1e-9 s: a start on an output time is reached by sums of steps, not exactly
-                    starting = [t <= step_start + 1e-9 for t in filter_times]
-                    newly = torch.tensor(starting, device=state.device) & ~filtered
-                    if bool(newly.any()):
+                    newly_on_host = (filter_times <= step_start + 1e-9) & ~filtered_on_host
+                    if bool(newly_on_host.any()):
+                        newly = newly_on_host.to(state.device)
                         filtered_from_energy[newly] = operator.quadratic_energy(state)[newly]
-                        filtered |= newly
+                        filtered_on_host |= newly_on_host
+                        filtered = filtered_on_host.to(state.device)
                 state = _lawson_rk4_step(operator, state, step_start, step, half, full, ramp_time)
-                if spectral_filter is not None and bool(filtered.any()):
+                if spectral_filter is not None and bool(filtered_on_host.any()):
                     power = state.square().sum(-1)  # (batch, 2, n_modes)
                     density = GRAVITY * power[:, 0] + operator.omega.square() / GRAVITY * power[:, 1]
                     removed = (operator.energy_weights * removed_fraction * density).sum(-1)
-                    if bool(filtered.all()):
+                    if bool(filtered_on_host.all()):
                         energy_removed += removed
                         state.mul_(filter_factors)
                     else:
