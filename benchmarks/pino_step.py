@@ -22,12 +22,15 @@ Example (the paper's case A, heavy on a small CPU)::
     python benchmarks/pino_step.py --case buoy --layers 3 --modes 128 --width 32 --batch 8 \
         --nx 500 --nt 500 --repeats 2
 
-Needs ``neuraloperator`` for the comparison (``--peer none`` times ours alone).
+Needs ``neuraloperator`` for the comparison (``--peer none`` times ours alone; ``--peer
+compiled`` times ours against itself under ``torch.compile``, network and loss, whose
+compilation is the warm-up run).
 """
 
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import math
 import statistics
@@ -58,6 +61,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     )
     for name, default in SIZES.items():
         parser.add_argument(f"--{name}", type=int, default=default)
+    parser.add_argument("--time-modes", type=int, default=None, help="t frequencies kept (default: --modes)")
+    parser.add_argument("--time-padding", type=int, default=None, help="t padding (default: --padding)")
     parser.add_argument(
         "--repeats", type=int, default=3, help="timed runs after one warm-up"
     )
@@ -69,7 +74,12 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         default="auto",
         help="auto: PINOLoss when importable, else MSE",
     )
-    parser.add_argument("--peer", choices=["neuralop", "none"], default="neuralop")
+    parser.add_argument(
+        "--peer",
+        choices=["neuralop", "compiled", "none"],
+        default="neuralop",
+        help="compiled: ours under torch.compile (network and loss), same weights",
+    )
     parser.add_argument(
         "--skip-training", action="store_true", help="time inference only"
     )
@@ -87,6 +97,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         parser.error(
             "neuraloperator's spectral layers compute in complex64: use --dtype float32 or --peer none"
         )
+    if (args.time_modes is not None or args.time_padding is not None) and args.peer == "neuralop":
+        parser.error("--time-modes and --time-padding have no neuraloperator twin: use --peer compiled or none")
     if args.padding % 2 and args.peer == "neuralop":
         parser.error(
             "--padding must be even to split it over both ends for neuraloperator"
@@ -238,6 +250,8 @@ def main(argv: list[str] | None = None) -> dict:
         args.modes,
         args.width,
         args.padding,
+        time_modes=args.time_modes,
+        time_padding=args.time_padding,
         device=device,
         dtype=dtype,
     )
@@ -251,6 +265,12 @@ def main(argv: list[str] | None = None) -> dict:
             fused=args.fused_adamw,
         )
     }
+    if args.peer == "compiled":
+        twin = copy.deepcopy(ours)
+        compiled_network, compiled_loss = torch.compile(twin), torch.compile(loss)
+        contenders["compiled"] = make_contender(
+            twin, lambda: compiled_network(batch["measurements"]), compiled_loss, batch, device
+        )
     if args.peer == "neuralop":
         fno = build_neuralop_fno(args, device)
         contenders["neuralop"] = make_contender(
@@ -279,6 +299,8 @@ def main(argv: list[str] | None = None) -> dict:
         "nt": args.nt,
         "dtype": args.dtype,
         "loss": loss_name,
+        "time_modes": args.time_modes,
+        "time_padding": args.time_padding,
         "repeats": args.repeats,
         "fused_adamw": args.fused_adamw,
     }
@@ -300,25 +322,18 @@ def main(argv: list[str] | None = None) -> dict:
         print(
             f"  {name:9s} inference   median {per_sample_ms:8.3f} ms/sample   runs [s/batch] {_fmt(times)}"
         )
-    if "neuralop" in contenders:
+    peer = next((name for name in contenders if name != "pinowave"), None)
+    if peer is not None:
         if not args.skip_training:
-            summary["step_ratio"] = (
-                summary["pinowave_step_s"] / summary["neuralop_step_s"]
-            )
-            summary["step_min_ratio"] = (
-                summary["pinowave_step_min_s"] / summary["neuralop_step_min_s"]
-            )
-        summary["infer_ratio"] = (
-            summary["pinowave_infer_ms_per_sample"]
-            / summary["neuralop_infer_ms_per_sample"]
-        )
+            summary["step_ratio"] = summary["pinowave_step_s"] / summary[f"{peer}_step_s"]
+            summary["step_min_ratio"] = summary["pinowave_step_min_s"] / summary[f"{peer}_step_min_s"]
+        summary["infer_ratio"] = summary["pinowave_infer_ms_per_sample"] / summary[f"{peer}_infer_ms_per_sample"]
         summary["infer_min_ratio"] = (
-            summary["pinowave_infer_min_ms_per_sample"]
-            / summary["neuralop_infer_min_ms_per_sample"]
+            summary["pinowave_infer_min_ms_per_sample"] / summary[f"{peer}_infer_min_ms_per_sample"]
         )
         ratios = ("step_ratio", "step_min_ratio", "infer_ratio", "infer_min_ratio")
         print(
-            "  ratio pinowave/neuralop (median, min): "
+            f"  ratio pinowave/{peer} (median, min): "
             + ", ".join(f"{key}={summary[key]:.3f}" for key in ratios if key in summary)
         )
     print(

@@ -8,6 +8,7 @@ import json
 import math
 import re
 from pathlib import Path
+from typing import NamedTuple
 
 import h5py
 import numpy as np
@@ -517,6 +518,49 @@ def test_diverged_sample_is_stabilised_and_recorded(tmp_path, monkeypatch, tiny_
             np.testing.assert_array_equal(ours, theirs)
 
 
+class _SimulateCall(NamedTuple):
+    filtered: bool
+    start_time: float
+    n_outputs: int
+    batch: int
+    filter_start: torch.Tensor | None
+
+
+def _blow_up_all_mode_runs(monkeypatch, blow_ups):
+    """Make the all-mode (unfiltered) run of each sample in ``blow_ups`` blow up at that output.
+
+    Args:
+        blow_ups: PlannedSample -> index of the first non-finite output of its all-mode run,
+            counted in the ``t_out`` of the call (the record's start on, relaxation excluded).
+
+    Returns:
+        The list that every later ``simulate`` call is appended to, as a ``_SimulateCall``.
+    """
+    real_simulate = generate.simulate
+    initial = [
+        (generate.linear_sea_state(s.peak_wavelength, s.steepness, nx=64, dx=10.0, depth=500.0, seed=s.seed)[0], output)
+        for s, output in blow_ups.items()
+    ]
+    calls = []
+
+    def blow_up(eta0, phis0, **kwargs):
+        run = real_simulate(eta0, phis0, **kwargs)
+        filtered = kwargs.get("spectral_filter") is not None
+        batch = eta0.shape[0]
+        start_time, n_outputs = kwargs["start_time"], len(kwargs["t_out"])
+        calls.append(_SimulateCall(filtered, start_time, n_outputs, batch, kwargs.get("filter_start")))
+        for row in range(batch) if not filtered else ():
+            for eta, output in initial:
+                if torch.allclose(eta0[row], eta):
+                    run.diverged[row] = True
+                    run.divergence_time[row] = float(kwargs["t_out"][output])
+                    run.eta[row, :, output:] = math.nan
+        return run
+
+    monkeypatch.setattr(generate, "simulate", blow_up)
+    return calls
+
+
 def test_samples_that_diverge_in_their_record_are_the_all_mode_run_up_to_their_last_passed_check(
     tmp_path, monkeypatch, tiny_config, tiny_reference
 ):
@@ -525,31 +569,7 @@ def test_samples_that_diverge_in_their_record_are_the_all_mode_run_up_to_their_l
     batch = next(batch for batch in plan_batches(tiny_config, samples) if victim in batch)
     partner = next(s for s in batch if s is not victim)
     # blow-ups at outputs 20 and 30 of the record (both samples of one batch)
-    blow_up = {victim.index: 20, partner.index: 30}
-    initial = {
-        index: generate.linear_sea_state(
-            sample.peak_wavelength, sample.steepness, nx=64, dx=10.0, depth=500.0, seed=sample.seed
-        )[0]
-        for index, sample in ((s.index, s) for s in (victim, partner))
-    }
-    real_simulate = generate.simulate
-    calls = []
-
-    def diverge_in_the_record(eta0, phis0, **kwargs):
-        run = real_simulate(eta0, phis0, **kwargs)
-        filter_start = kwargs.get("filter_start")
-        filter_times = None if filter_start is None else filter_start.tolist()
-        calls.append((kwargs["start_time"], len(kwargs["t_out"]), filter_times))
-        if kwargs.get("spectral_filter") is None:
-            for row in range(eta0.shape[0]):
-                for index, eta in initial.items():
-                    if torch.allclose(eta0[row], eta):
-                        run.diverged[row] = True
-                        run.divergence_time[row] = float(kwargs["t_out"][blow_up[index]])
-                        run.eta[row, :, blow_up[index] :] = math.nan
-        return run
-
-    monkeypatch.setattr(generate, "simulate", diverge_in_the_record)
+    calls = _blow_up_all_mode_runs(monkeypatch, {victim: 20, partner: 30})
     out = tmp_path / "tiny.h5"
     report = generate_dataset(tiny_config, out, progress=False)
     assert report.n_written == 8 and not report.dropped
@@ -558,11 +578,11 @@ def test_samples_that_diverge_in_their_record_are_the_all_mode_run_up_to_their_l
     assert round(generate.ENERGY_CHECK_INTERVAL / tiny_config.grid.dt_out) == 8
     last_sound = {victim.index: 16, partner.index: 24}
     # one filtered re-run of the two, from output 16, each filtered from its own last check on
-    filtered = [call for call in calls if call[2] is not None]
+    filtered = [call for call in calls if call.filtered]
     assert len(filtered) == 1
-    start_time, n_outputs, filter_start = filtered[0]
+    start_time, n_outputs, filter_start = filtered[0].start_time, filtered[0].n_outputs, filtered[0].filter_start
     assert start_time == pytest.approx(relaxation + 16 * 0.5) and n_outputs == 40 - 16
-    assert sorted(filter_start) == pytest.approx(sorted(relaxation + 0.5 * k for k in last_sound.values()))
+    assert sorted(filter_start.tolist()) == pytest.approx(sorted(relaxation + 0.5 * k for k in last_sound.values()))
     store, reference = WaveStore(out), WaveStore(tiny_reference)
     for index, last in last_sound.items():
         assert store.stabilization_level[index] == 1 and store.energy_removed[index] > 0
@@ -585,32 +605,18 @@ def test_a_sample_that_diverges_in_its_future_keeps_its_all_mode_record(tmp_path
     generate_dataset(config, reference_path, progress=False)
     samples = plan_samples(config)
     victim = samples[5]
-    victim_eta0, _ = generate.linear_sea_state(
-        victim.peak_wavelength, victim.steepness, nx=64, dx=10.0, depth=500.0, seed=victim.seed
-    )
     n_record = config.grid.n_steps_out
-    real_simulate = generate.simulate
-    calls = []
-
-    def diverge_in_the_future(eta0, phis0, **kwargs):
-        run = real_simulate(eta0, phis0, **kwargs)
-        filtered = kwargs.get("spectral_filter") is not None
-        calls.append((filtered, kwargs["start_time"], len(kwargs["t_out"]), eta0.shape[0]))
-        matches = [i for i in range(eta0.shape[0]) if torch.allclose(eta0[i], victim_eta0)]
-        if matches and not filtered:
-            run.diverged[matches] = True
-            run.divergence_time[matches] = float(kwargs["t_out"][n_record + 3])
-            run.eta[matches, :, n_record + 3 :] = math.nan
-        return run
-
-    monkeypatch.setattr(generate, "simulate", diverge_in_the_future)
+    calls = _blow_up_all_mode_runs(monkeypatch, {victim: n_record + 3})
     out = tmp_path / "future.h5"
     report = generate_dataset(config, out, progress=False)
     assert report.n_written == 8 and not report.dropped
     relaxation = config.physics.relaxation_periods * generate.peak_period(150.0, 500.0)
     # one filtered re-run, of the victim alone, from its last energy check before the blow-up
     # at output 43 (checks every 8 outputs): output 40, the future's first
-    assert [call for call in calls if call[0]] == [(True, pytest.approx(relaxation + 40 * 0.5), 10, 1)]
+    filtered = [call for call in calls if call.filtered]
+    assert [(call.start_time, call.n_outputs, call.batch) for call in filtered] == [
+        (pytest.approx(relaxation + 40 * 0.5), 10, 1)
+    ]
     store, reference = WaveStore(out), WaveStore(reference_path)
     assert store.stabilization_level[victim.index] == 1 and store.energy_removed[victim.index] > 0
     ours, theirs = store.read(victim.index), reference.read(victim.index)
