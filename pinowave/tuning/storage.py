@@ -214,17 +214,13 @@ def _open_database(url: str, heartbeat: dict) -> optuna.storages.BaseStorage:
             )
             if not creation_race or attempt == _CREATE_ATTEMPTS - 1:
                 raise StorageError(
-                    f"storage {redact(url)}: cannot connect ({_reason(error)})"
+                    f"storage {redact(url)}: cannot connect ({first_line(error)})"
                 ) from None
             time.sleep(0.5)
         except (sqlalchemy.exc.SQLAlchemyError, ImportError, ValueError) as error:
             raise StorageError(
-                f"storage {redact(url)}: cannot connect ({_reason(error)})"
+                f"storage {redact(url)}: cannot connect ({first_line(error)})"
             ) from None
     # The same wrapping optuna.create_study applies to an RDBStorage, done once here so that the
     # study and the worker's own queue queries share one cache.
     return optuna.storages.get_storage(rdb)
-
-
-def _reason(error: BaseException) -> str:
-    return first_line(error)
