@@ -255,22 +255,18 @@ def main(argv: list[str] | None = None) -> dict:
         device=device,
         dtype=dtype,
     )
-    contenders = {
-        "pinowave": make_contender(
-            ours,
-            lambda: ours(batch["measurements"]),
-            loss,
-            batch,
-            device,
-            fused=args.fused_adamw,
-        )
-    }
+    # ours, eager, and with --peer compiled the same weights under torch.compile
+    versions = {"pinowave": (ours, ours, loss)}
     if args.peer == "compiled":
         twin = copy.deepcopy(ours)
-        compiled_network, compiled_loss = torch.compile(twin), torch.compile(loss)
-        contenders["compiled"] = make_contender(
-            twin, lambda: compiled_network(batch["measurements"]), compiled_loss, batch, device
+        versions["compiled"] = (twin, torch.compile(twin), torch.compile(loss))
+    contenders = {
+        name: make_contender(
+            model, lambda network=network: network(batch["measurements"]), step_loss, batch, device,
+            fused=args.fused_adamw,
         )
+        for name, (model, network, step_loss) in versions.items()
+    }
     if args.peer == "neuralop":
         fno = build_neuralop_fno(args, device)
         contenders["neuralop"] = make_contender(

@@ -765,7 +765,9 @@ def simulate(
                         state.mul_(filter_factors)
                     else:
                         energy_removed += torch.where(filtered, removed, 0.0)
-                        state[filtered] *= filter_factors
+                        # a factor of 1 leaves a row bit for bit; a masked product would read the mask
+                        per_row = filtered.view((-1,) + (1,) * (state.dim() - 1))
+                        state.mul_(torch.where(per_row, filter_factors, 1.0))
                 time = start + (index + 1) * step if index + 1 < n_steps else target
                 steps_taken += 1
                 if steps_taken % DIVERGENCE_CHECK_INTERVAL == 0 or index + 1 == n_steps:
