@@ -466,15 +466,21 @@ def test_existing_output_needs_overwrite(tmp_path, capsys, tiny_reference):
         generate_dataset(config_path, out, progress=False)
 
 
+def _initial_elevation(sample):
+    """The linear sea ``simulate`` starts ``sample`` of the TINY config from (64 points of 10 m)."""
+    eta0, _ = generate.linear_sea_state(
+        sample.peak_wavelength, sample.steepness, nx=64, dx=10.0, depth=500.0, seed=sample.seed
+    )
+    return eta0
+
+
 def _diverge_at_levels(monkeypatch, victim, levels):
     """Make ``simulate`` report ``victim`` as diverged (at t = 12.5 s) at the given stabilisation levels.
 
     The level of a call is read off its spectral filter (None: level 0, then decreasing cutoffs).
     """
     real_simulate = generate.simulate
-    victim_eta0, _ = generate.linear_sea_state(
-        victim.peak_wavelength, victim.steepness, nx=64, dx=10.0, depth=500.0, seed=victim.seed
-    )
+    victim_eta0 = _initial_elevation(victim)
     cutoffs = []
 
     def diverge_victim(eta0, phis0, **kwargs):
@@ -537,10 +543,7 @@ def _blow_up_all_mode_runs(monkeypatch, blow_ups):
         The list that every later ``simulate`` call is appended to, as a ``_SimulateCall``.
     """
     real_simulate = generate.simulate
-    initial = [
-        (generate.linear_sea_state(s.peak_wavelength, s.steepness, nx=64, dx=10.0, depth=500.0, seed=s.seed)[0], output)
-        for s, output in blow_ups.items()
-    ]
+    initial = [(_initial_elevation(sample), output) for sample, output in blow_ups.items()]
     calls = []
 
     def blow_up(eta0, phis0, **kwargs):

@@ -725,14 +725,24 @@ def simulate(
     divergence_time = torch.full((n_samples,), math.nan, dtype=torch.float64)
     energy_removed = torch.zeros(n_samples, dtype=state.dtype, device=state.device)
     if spectral_filter is not None:
-        filter_factors = _interleaved(spectral_filter.factors(operator.k))
+        sigma = spectral_filter.factors(operator.k)
+        filter_factors = _interleaved(sigma)
         # energy of mode j scales with sigma_j^2: this fraction of it goes per step
-        removed_fraction = 1.0 - spectral_filter.factors(operator.k).square()
-    # per sample: when its filter starts (None: at once), and its energy then (energy_removed);
-    # the mask is kept on the host too, so that a step on a GPU does not wait to read it
+        removed_fraction = 1.0 - sigma.square()
+
+    def filter_mask(filtered_on_host: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+        # the mask on the device, and the factor of each row: sigma where filtered, 1 (which
+        # leaves a row bit for bit) elsewhere; rebuilt only when the mask changes, so that a
+        # step on a GPU never waits to read the mask
+        filtered = filtered_on_host.to(state.device)
+        if spectral_filter is None:
+            return filtered, None
+        return filtered, torch.where(filtered.view((-1,) + (1,) * (state.dim() - 1)), filter_factors, 1.0)
+
+    # per sample: when its filter starts (None: at once), and its energy then (energy_removed)
     filter_times = None if filter_start is None else filter_start.reshape(-1).to("cpu", torch.float64)
     filtered_on_host = torch.full((n_samples,), filter_start is None, dtype=torch.bool)
-    filtered = filtered_on_host.to(state.device)
+    filtered, row_factors = filter_mask(filtered_on_host)
     filtered_from_energy = initial_energy.clone()
     time = float(start_time)
     steps_taken = 0
@@ -754,20 +764,14 @@ def simulate(
                         newly = newly_on_host.to(state.device)
                         filtered_from_energy[newly] = operator.quadratic_energy(state)[newly]
                         filtered_on_host |= newly_on_host
-                        filtered = filtered_on_host.to(state.device)
+                        filtered, row_factors = filter_mask(filtered_on_host)
                 state = _lawson_rk4_step(operator, state, step_start, step, half, full, ramp_time)
                 if spectral_filter is not None and bool(filtered_on_host.any()):
                     power = state.square().sum(-1)  # (batch, 2, n_modes)
                     density = GRAVITY * power[:, 0] + operator.omega.square() / GRAVITY * power[:, 1]
                     removed = (operator.energy_weights * removed_fraction * density).sum(-1)
-                    if bool(filtered_on_host.all()):
-                        energy_removed += removed
-                        state.mul_(filter_factors)
-                    else:
-                        energy_removed += torch.where(filtered, removed, 0.0)
-                        # a factor of 1 leaves a row bit for bit; a masked product would read the mask
-                        per_row = filtered.view((-1,) + (1,) * (state.dim() - 1))
-                        state.mul_(torch.where(per_row, filter_factors, 1.0))
+                    energy_removed += torch.where(filtered, removed, 0.0)
+                    state.mul_(row_factors)
                 time = start + (index + 1) * step if index + 1 < n_steps else target
                 steps_taken += 1
                 if steps_taken % DIVERGENCE_CHECK_INTERVAL == 0 or index + 1 == n_steps:
