@@ -407,6 +407,42 @@ def test_deterministic_under_seed(case):
     assert not torch.allclose(eta_a, eta_c)
 
 
+def _buoy_series(nt: int, dt: float) -> torch.Tensor:
+    """Three buoys' band-limited records (periods 17-40 s), ``(1, 3, nt)`` float64."""
+    t = torch.arange(nt, dtype=torch.float64) * dt
+    components = ((1 / 40, 0.3), (1 / 25, 1.0), (1 / 17, 2.0))
+    return torch.stack(
+        [sum(torch.cos(2 * math.pi * f * t + phase * (buoy + 1)) for f, phase in components) for buoy in range(3)]
+    ).unsqueeze(0)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_refined_time_grid_gives_the_trained_grid_output_at_the_shared_instants(seed):
+    # The padded record must keep its length in seconds: padding the finer grid by the trained
+    # number of steps (a shorter record, other t-mode frequencies) is 10-40x further off.
+    torch.manual_seed(seed)
+    nt, refinement = 48, 4
+    model = PINO("buoy", n_sensors=3, nx=32, nt=nt, layers=2, modes=6, width=8, padding=4, time_padding=16).double()
+    with torch.no_grad():
+        coarse = model(_buoy_series(nt, 1.0))
+        model.refine_time(nt * refinement, refinement)
+        fine = model(_buoy_series(nt * refinement, 1.0 / refinement))
+    assert fine.shape == (1, 32, nt * refinement)
+    assert model.time_padding == 16 * refinement
+    assert float((fine[..., ::refinement] - coarse).norm() / coarse.norm()) < 5e-4
+
+
+def test_refine_time_refuses_radar_models_and_grids_beyond_the_padded_record():
+    with pytest.raises(PINOError, match="cannot refine its time grid"):
+        small_pino("radar", 16, 12).refine_time(24, 2)
+    model = small_pino("buoy", 16, 12, n_sensors=5)
+    padded = 2 * (model.nt + model.time_padding)
+    with pytest.raises(PINOError, match=f"nt = {padded + 1} does not fit the padded record of {padded} steps"):
+        model.refine_time(padded + 1, 2)
+    model.refine_time(24, 2)
+    assert model(torch.randn(2, 5, 24)).shape == (2, 16, 24)
+
+
 # --- errors ---
 
 

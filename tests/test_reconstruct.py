@@ -119,3 +119,33 @@ def test_radar_model_reconstructs_a_radar_file(tmp_path, capsys):
     written = WaveStore(out)
     assert written.cases == {"radar"} and written.calibration_index == WaveStore(store).calibration_index
     assert torch.isfinite(torch.from_numpy(written.read(0, "eta")["eta"])).all()
+
+
+def test_a_model_reconstructs_on_a_finer_time_grid_than_it_was_trained_on(tmp_path, capsys):
+    from _training_fixtures import tiny_config
+
+    from pinowave.workflows.runner import fit_from_config
+
+    store = write_store(tmp_path / "tiny.h5")
+    config = tiny_config(store, tmp_path / "run", trainer={"max_epochs": 1}, data={"t_stride": 2})
+    checkpoint = fit_from_config(config, run_test=False).best_checkpoint
+    trained_grid, finer_grid = tmp_path / "dt1.h5", tmp_path / "dt05.h5"
+    for out, extra in ((trained_grid, []), (finer_grid, ["--t_stride", "1"])):
+        code, err = reconstruct(["--model", checkpoint, "--input", str(store), "--out", str(out), *extra], capsys)
+        assert code == 0, err
+    coarse, fine = WaveStore(trained_grid), WaveStore(finer_grid)
+    assert (coarse.layout.grid.nt, fine.layout.grid.nt) == (16, 32)
+    np.testing.assert_allclose(fine.layout.grid.dt, coarse.layout.grid.dt / 2)
+    n = len(SPLITS)
+    eta_coarse = coarse.read_many(range(n), ("eta",))["eta"]
+    eta_fine = fine.read_many(range(n), ("eta",))["eta"]
+    # The instants both grids share: the finer reconstruction is the trained one there.
+    error = np.linalg.norm(eta_fine[..., ::2] - eta_coarse) / np.linalg.norm(eta_coarse)
+    assert error < 2e-3
+
+    code, err = reconstruct(
+        ["--model", checkpoint, "--input", str(store), "--out", str(tmp_path / "x.h5"), "--t_stride", "3"], capsys
+    )
+    assert code == 2 and len(err.strip().splitlines()) == 1
+    assert "t_stride = 3 must divide the t_stride of the model" in err
+    assert not any(path.exists() for path in outputs(tmp_path / "x.h5"))

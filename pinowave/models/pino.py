@@ -268,6 +268,46 @@ class PINO(nn.Module):
         self.input_mean.copy_(mean.to(self.input_mean))
         self.input_std.copy_(std.to(self.input_std))
 
+    def refine_time(self, nt: int, refinement: int) -> None:
+        """Evaluate a buoy model, in place, on a time grid ``refinement`` times finer than the
+        one it was trained on, with ``nt`` points.
+
+        A Fourier layer's t-mode ``j`` is the frequency ``2 pi j / T_pad`` of the padded
+        record ``T_pad = (nt + time_padding) dt``; every other map acts per point. So the
+        weights mean the same on a finer grid as long as ``T_pad`` stays: the padded length
+        becomes ``refinement (nt + time_padding)`` and the time padding what it leaves after
+        the new ``nt``. A model trained at dt = 0.8 s then reconstructs at 0.2 s as accurately
+        (docs/ablation.md, "A coarser time step"). Radar models cannot: their input is lifted
+        to the trained number of time steps.
+
+        Parameters
+        ----------
+        nt : int
+            Number of time steps of the finer grid, at most ``refinement (nt + time_padding)``.
+        refinement : int
+            Ratio of the trained time step to the new one (1 leaves the model as it is).
+
+        Raises
+        ------
+        PINOError
+            For a radar model, or if ``nt`` does not fit the padded record.
+        """
+        refinement = require_int("PINO.refine_time", "refinement", refinement, minimum=1)
+        nt = require_int("PINO.refine_time", "nt", nt, minimum=1)
+        if refinement == 1 and nt == self.nt:
+            return
+        if self.sensor_case.lifted_length(self.nx, self.nt) == self.nt:
+            raise PINOError(
+                f"PINO(case={self.case!r}) cannot refine its time grid: its input is lifted to its {self.nt} time steps"
+            )
+        padded = refinement * (self.nt + self.time_padding)
+        if nt > padded:
+            raise PINOError(
+                f"PINO.refine_time: nt = {nt} does not fit the padded record of {padded} steps "
+                f"({refinement} x ({self.nt} + {self.time_padding}))"
+            )
+        self.nt, self.time_padding = nt, padded - nt
+
     def _check_input(self, measurements: torch.Tensor) -> None:
         expected = self.input_shape
         if measurements.dim() != 3 or tuple(measurements.shape[1:]) != expected:

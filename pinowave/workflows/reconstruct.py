@@ -43,6 +43,7 @@ def reconstruct(
     device: Optional[str] = None,
     tracking_uri: Optional[str] = None,
     overwrite: bool = False,
+    t_stride: Optional[PositiveInt] = None,
 ) -> dict[str, float]:
     """Reconstruct every sample of a measurement file and write a wave store (module docstring).
 
@@ -56,6 +57,10 @@ def reconstruct(
         tracking_uri: MLflow tracking URI for runs:/ and models:/ URIs (default:
             $MLFLOW_TRACKING_URI, then sqlite:///mlflow.db).
         overwrite: Replace an existing output file.
+        t_stride: Keep every ``t_stride``-th time step of the input (default: the model's
+            own). A divisor of the model's ``t_stride`` reconstructs a buoy model on a finer
+            time grid than it was trained on (``PINO.refine_time``): a model of
+            ``conf/cpu_buoy.yaml`` (dt = 0.8 s) gives the paper's 0.2 s grid with ``1``.
 
     Returns:
         ``{"samples": n, "mean_time_s": ..., "max_time_s": ...}``.
@@ -73,7 +78,9 @@ def reconstruct(
     if out.suffix in {".csv", ".part"}:
         raise ReconstructionError(f"{out}: choose an .h5 output path")
 
-    reconstructor, data, source = load_model_and_data(model, input_path, tracking_uri, batch_size=batch_size, split="all")
+    reconstructor, data, source = load_model_and_data(
+        model, input_path, tracking_uri, batch_size=batch_size, split="all", t_stride=t_stride
+    )
     target = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     reconstructor = reconstructor.to(target).eval()
 
@@ -108,23 +115,56 @@ def reconstruct(
 
 
 def load_model_and_data(
-    model: str, input_path: str | Path, tracking_uri: str | None, *, batch_size: int, split: str
+    model: str,
+    input_path: str | Path,
+    tracking_uri: str | None,
+    *,
+    batch_size: int,
+    split: str,
+    t_stride: int | None = None,
 ) -> tuple[torch.nn.Module, object, str]:
     """The reconstructor, a ``WaveDataModule`` over ``input_path`` on the model's grid (the
     strides it was trained with, its case; checked against its layout) serving ``split`` for
-    prediction, and a provenance string."""
+    prediction, and a provenance string. A ``t_stride`` that divides the model's puts the
+    model on that finer time grid (``PINO.refine_time``)."""
     from pinowave.data.datamodule import WaveDataModule
+    from pinowave.models import PINOError
 
     reconstructor, layout, source = load_reconstructor(model, tracking_uri)
+    trained_stride = int(layout.get("t_stride", 1))
+    stride = trained_stride if t_stride is None else t_stride
+    if trained_stride % stride:
+        raise ReconstructionError(
+            f"t_stride = {stride} must divide the t_stride of the model {model} ({trained_stride}): "
+            "a model reconstructs on its own time grid or a finer one"
+        )
     data = WaveDataModule(
         str(input_path),
         case=layout["case"],
         x_stride=int(layout.get("x_stride", 1)),
-        t_stride=int(layout.get("t_stride", 1)),
+        t_stride=stride,
         batch_size=batch_size,
         predict_split=split,
     )
-    data.check_layout(layout, what=f"the model {model}")
+    refinement = trained_stride // stride
+    if refinement == 1:
+        data.check_layout(layout, what=f"the model {model}")
+        return reconstructor, data, source
+    # On the finer grid dt shrinks by the refinement, and the record must hold the model's
+    # number of trained steps at its own stride.
+    data.check_layout(
+        {**{key: value for key, value in layout.items() if key != "nt"}, "dt": float(layout["dt"]) / refinement},
+        what=f"the model {model} at t_stride {stride}",
+    )
+    if -(-data.nt // refinement) != layout["nt"]:
+        raise ReconstructionError(
+            f"{input_path}: nt is {data.nt} at t_stride {stride}, {-(-data.nt // refinement)} at the model's "
+            f"t_stride {trained_stride}; the model {model} expects {layout['nt']}"
+        )
+    try:
+        reconstructor.network.refine_time(data.nt, refinement)
+    except PINOError as error:
+        raise ReconstructionError(f"{model}: {error}") from None
     return reconstructor, data, source
 
 
