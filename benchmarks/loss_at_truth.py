@@ -13,11 +13,11 @@ the unweighted terms at each s, the weighted loss of the model and of the truth,
 term the weight below which the truth would have the lower loss (the other weights as
 configured; ``-`` where no weight of that term makes it so)::
 
-    python benchmarks/loss_at_truth.py checkpoints/RUN/best-026.ckpt --t_stride 2 --batches 6
+    python benchmarks/loss_at_truth.py checkpoints/RUN/best-026.ckpt --batches 6
 
 The terms are those of training (central region, per-sample normalisation by the sensor
-variance); the data module is built with the given strides, which must be those the model was
-trained on.
+variance); the data module is built with the strides and case the model was trained on (its
+checkpoint's layout).
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ import argparse
 import torch
 
 from pinowave.data.datamodule import WaveDataModule
-from pinowave.training.module import PINOModule
+from pinowave.training.module import load_checkpoint
 
 TERMS = ("sensor", "kinematic", "dynamic", "regularization")
 
@@ -36,8 +36,6 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("checkpoint", help="a Lightning checkpoint written by pinowave fit")
     parser.add_argument("--path", default="data/paper.h5", help="the dataset (default: %(default)s)")
-    parser.add_argument("--t_stride", type=int, default=2)
-    parser.add_argument("--x_stride", type=int, default=1)
     parser.add_argument("--batch_size", type=int, default=8)
     parser.add_argument("--batches", type=int, default=6, help="test batches to average over")
     parser.add_argument("--steps", type=int, default=4, help="intervals of s between the model and the truth")
@@ -45,11 +43,16 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
 
-    module = PINOModule.load_from_checkpoint(args.checkpoint, map_location="cpu", weights_only=True).eval()
+    module, layout = load_checkpoint(args.checkpoint)
     reconstructor = module.reconstructor
     data = WaveDataModule(
-        args.path, case=module.hparams.case, batch_size=args.batch_size, x_stride=args.x_stride, t_stride=args.t_stride
+        args.path,
+        case=layout["case"],
+        batch_size=args.batch_size,
+        x_stride=int(layout.get("x_stride", 1)),
+        t_stride=int(layout.get("t_stride", 1)),
     )
+    data.check_layout(layout, what=f"the model {args.checkpoint}")
     data.setup("test")
     positions = [step / args.steps for step in range(args.steps + 1)]
     sums = {s: dict.fromkeys(TERMS, 0.0) for s in positions}

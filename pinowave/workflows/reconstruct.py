@@ -156,9 +156,10 @@ def load_model_and_data(
         {**{key: value for key, value in layout.items() if key != "nt"}, "dt": float(layout["dt"]) / refinement},
         what=f"the model {model} at t_stride {stride}",
     )
-    if -(-data.nt // refinement) != layout["nt"]:
+    nt_at_trained_stride = -(-data.nt // refinement)  # ceil: the points a coarser stride keeps
+    if nt_at_trained_stride != layout["nt"]:
         raise ReconstructionError(
-            f"{input_path}: nt is {data.nt} at t_stride {stride}, {-(-data.nt // refinement)} at the model's "
+            f"{input_path}: nt is {data.nt} at t_stride {stride}, {nt_at_trained_stride} at the model's "
             f"t_stride {trained_stride}; the model {model} expects {layout['nt']}"
         )
     try:
