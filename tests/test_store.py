@@ -403,10 +403,38 @@ def test_reader_argument_errors(store_path):
     assert store.supports("buoy") and not store.supports("radar")
 
 
-def test_corrupt_partial_file_is_reported(tmp_path):
+def test_corrupt_partial_file_is_reported_and_overwrite_starts_again(tmp_path):
     (tmp_path / "data.h5.part").write_bytes(b"\x89HDF\r\n\x1a\n" + b"\0" * 100)
-    with pytest.raises(StoreError, match=r"data\.h5\.part: (not an HDF5 file|cannot be opened)"):
+    with pytest.raises(StoreError, match=r"data\.h5\.part: (not an HDF5 file|cannot be opened).*delete it or pass --overwrite"):
         WaveStoreWriter(tmp_path / "data.h5", _layout()).open()
+    reference = tmp_path / "reference.h5"
+    _write(reference, _layout())
+    _write(tmp_path / "data.h5", _layout(), overwrite=True)
+    assert_same_h5_content(reference, tmp_path / "data.h5")
+
+
+def test_the_partial_file_only_appears_whole(tmp_path, monkeypatch):
+    """A kill while HDF5 builds the empty file must not leave a PATH.part it cannot reopen:
+    the file is built under another name and renamed, and a stale one is cleared."""
+    import pinowave.data.writer as writer_module
+
+    path = tmp_path / "data.h5"
+    skeleton = tmp_path / "data.h5.new.part"
+    skeleton.write_bytes(b"\x89HDF\r\n\x1a\n" + b"\0" * 100)  # left by a run killed mid-creation
+    seen = []
+    create = writer_module._create_file
+
+    def watched_create(file, layout):
+        seen.append((Path(file.filename).name, (tmp_path / "data.h5.part").exists()))
+        create(file, layout)
+
+    monkeypatch.setattr(writer_module, "_create_file", watched_create)
+    reference = tmp_path / "reference.h5"
+    _write(reference, _layout())
+    _write(path, _layout())
+    assert seen[-1] == ("data.h5.new.part", False)
+    assert not skeleton.exists() and not (tmp_path / "data.h5.part").exists()
+    assert_same_h5_content(reference, path)
 
 
 # ---------------------------------------------------------------- schema 2: future and stabilisation record

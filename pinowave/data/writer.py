@@ -1,7 +1,8 @@
 """The writer of the HDF5 wave store (:class:`WaveStoreWriter`); the layout is :mod:`pinowave.data.layout`.
 
 Writer contract: samples are written into ``PATH.part`` together with a per-sample status
-(pending / written / dropped). An interrupted run leaves the partial file; a new writer with
+(pending / written / dropped). ``PATH.part`` itself appears whole: the empty file is built as
+``PATH.new.part`` and renamed. An interrupted run leaves the partial file; a new writer with
 the same layout (and generator config) resumes it, one with a different layout refuses,
 naming the first difference. :meth:`WaveStoreWriter.finalize` removes the progress record,
 compacts away dropped samples and renames the file to ``PATH`` in one ``os.replace``, so
@@ -268,6 +269,8 @@ class WaveStoreWriter:
     ) -> None:
         self.path = Path(path)
         self.part_path = self.path.with_name(self.path.name + PART_SUFFIX)
+        # where the empty partial file is built before it becomes PATH.part
+        self.skeleton_path = self.path.with_name(self.path.name + ".new" + PART_SUFFIX)
         self.layout = layout
         self.overwrite = overwrite
         self.resumable = resumable
@@ -283,10 +286,15 @@ class WaveStoreWriter:
         if self._file is not None:
             return self
         where = str(self.part_path)
+        # a skeleton left by a run killed while creating it holds no samples
+        self.skeleton_path.unlink(missing_ok=True)
         if self.part_path.exists() and self.overwrite and not self._partial_file_matches():
             self.part_path.unlink()
         if self.part_path.exists():
-            file = open_hdf5(self.part_path, "r+", where, **_WRITE_THROUGH)
+            try:
+                file = open_hdf5(self.part_path, "r+", where, **_WRITE_THROUGH)
+            except StoreError as error:
+                raise StoreError(f"{error}; it cannot be resumed: delete it or pass --overwrite") from None
             try:
                 if PROGRESS_GROUP not in file or "status" not in file[PROGRESS_GROUP]:
                     raise StoreError(f"{where}: partial file has no progress record; delete it or pass --overwrite")
@@ -324,10 +332,11 @@ class WaveStoreWriter:
             except OSError as error:
                 raise StoreError(f"{self.path}: cannot create its folder ({io_reason(error)})") from None
             self._check_free_space(self.layout.data_bytes())
+            skeleton = self.skeleton_path
             try:
-                file = h5py.File(self.part_path, "w", **_WRITE_THROUGH)
+                file = h5py.File(skeleton, "w", **_WRITE_THROUGH)
             except OSError as error:
-                raise StoreError(f"{where}: cannot be created ({io_reason(error)})") from None
+                raise StoreError(f"{skeleton}: cannot be created ({io_reason(error)})") from None
             try:
                 _create_file(file, self.layout)
                 progress = file.create_group(PROGRESS_GROUP)
@@ -339,9 +348,16 @@ class WaveStoreWriter:
                 # run that kept the creating session open would place later metadata elsewhere
                 # than one resumed after a kill, and the two files would differ in their bytes.
                 file.close()
+                # HDF5 writes its metadata over the whole creation: a kill in the middle
+                # leaves a file it cannot open again. PATH.part therefore only ever appears
+                # whole, by rename.
+                fsync(skeleton)
+                os.replace(skeleton, self.part_path)
+                fsync(self.part_path.parent)
                 file = open_hdf5(self.part_path, "r+", where, **_WRITE_THROUGH)
             except BaseException as error:
                 close_quietly(file)
+                skeleton.unlink(missing_ok=True)
                 self.part_path.unlink(missing_ok=True)
                 if isinstance(error, OSError):
                     raise StoreError(f"{where}: cannot be written ({io_reason(error)})") from None
