@@ -8,20 +8,20 @@
 # frequency, 3.9 rad/s, is 5 times the highest peak frequency (0.79 rad/s at Lp = 100 m) and
 # twice the highest t-mode the model keeps, and a step costs 0.6x that of dt = 0.4 s, so the
 # 28 min hold 1.7x the epochs (docs/ablation.md, "A coarser time step"). The epochs bought go
-# to two more Fourier layers (docs/ablation.md, "Depth"). The trained model reconstructs on the
-# paper's own 0.2 s grid as accurately (pinowave reconstruct --t_stride 1). The x axis cannot
-# be subsampled: the paper's buoys (indices 125, 187, 249, 311, 374) would leave the grid
-# (docs/training.md).
+# to three more Fourier layers (docs/ablation.md, "Depth", and the fifth layer after it). The
+# trained model reconstructs on the paper's own 0.2 s grid as accurately (pinowave reconstruct
+# --t_stride 1). The x axis cannot be subsampled: the paper's buoys (indices 125, 187, 249,
+# 311, 374) would leave the grid (docs/training.md).
 # Size it for another machine with benchmarks/training_step.py --nx 500 --nt 125.
 # Paper (n_F 3, m 128, w 32, 300 epochs max, GPU): test mean SSP(eta) = 0.1035.
 seed_everything: 0
 trainer:
-  max_epochs: 100           # not reached on 2 cores (30 epochs): the time below is the budget
+  max_epochs: 100           # not reached on 2 cores (24 epochs): the time below is the budget
   max_time: "00:00:28:00"   # the budget: training stops after 28 min (then test); best val checkpoint
   accelerator: cpu
   devices: 1
 model:
-  layers: 4            # 9.4 M weights, 56 s an epoch against 39 s with 2: test SSP(eta) 0.1092 against 0.1133 with 3 and 0.1286 with 2 layers in the same 28 min (docs/ablation.md, "Depth")
+  layers: 5            # 11.8 M weights: test SSP(eta) 0.1063 in 24 epochs of the 28 min against 0.1099 with 4 layers in 26 (paired -0.0037, better on 210 of 211), 0.1133 with 3 and 0.1286 with 2 (docs/ablation.md, "Depth" and "Two seeds ..., and a fifth layer")
   modes: 128           # x wavenumbers of the 512 padded points: up to 0.40 rad/m (6.4 k_p at Lp = 100 m)
   time_modes: 32       # t frequencies of the 128 padded points: up to 1.96 rad/s, the frequency of 0.39 rad/m waves; same weights as 64 x 64, test SSP(eta) 0.1419 against 0.1474 (docs/ablation.md)
   width: 12
