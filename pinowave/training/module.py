@@ -29,6 +29,7 @@ from pinowave.sensors import CaseName
 from pinowave.training.errors import CheckpointError, TrainingConfigError
 from pinowave.training.loss import PINOLoss, RadarObservation
 from pinowave.training.reconstructor import WaveReconstructor
+from pinowave.training.refinement import refine_fields
 
 __all__ = ["DATA_LAYOUT_KEY", "PINOModule", "TEST_TABLE_COLUMNS", "load_checkpoint"]
 
@@ -51,9 +52,13 @@ TEST_TABLE_COLUMNS: tuple[str, ...] = (
     "ssp_phis",
     "amplitude_factor",
     "inference_time_s",
+    "ssp_eta_operator",
+    "ssp_phis_operator",
 )
 """Columns of :attr:`PINOModule.test_table` (one row per test sample; SSPs and the amplitude
-factor of eta, :func:`pinowave.metrics.amplitude_factor`, NaN without truth)."""
+factor of eta, :func:`pinowave.metrics.amplitude_factor`, NaN without truth). The
+``*_operator`` SSPs are those of the trained operator's own fields; they differ from
+``ssp_eta``/``ssp_phis`` only with instance-wise refinement (``refine_steps``)."""
 
 
 class PINOModule(LightningModule):
@@ -130,6 +135,12 @@ class PINOModule(LightningModule):
         lr_step_epochs: With ``"step"``: the learning rate is multiplied by ``lr_gamma`` every
             this many epochs.
         lr_gamma: With ``"step"``: factor of each learning-rate step.
+        refine_steps: Instance-wise refinement at test and predict (not in the paper; 0, off):
+            each sample's fields come from a copy of the trained network after this many Adam
+            steps on that sample's own loss (:mod:`pinowave.training.refinement`). The test
+            table then also holds the trained operator's own SSPs (``ssp_eta_operator``,
+            ``ssp_phis_operator``), logged as ``test/ssp_eta_operator``.
+        refine_lr: Adam's learning rate of the refinement.
     """
 
     def __init__(
@@ -168,8 +179,14 @@ class PINOModule(LightningModule):
         lr_schedule: Literal["step", "budget"] = "step",
         lr_step_epochs: int = 25,
         lr_gamma: float = 0.5,
+        refine_steps: int = 0,
+        refine_lr: float = 1e-3,
     ) -> None:
         super().__init__()
+        if isinstance(refine_steps, bool) or not isinstance(refine_steps, int) or refine_steps < 0:
+            raise TrainingConfigError(f"model.refine_steps must be an integer >= 0, got {refine_steps!r}")
+        if not (isinstance(refine_lr, (int, float)) and math.isfinite(refine_lr) and refine_lr > 0):
+            raise TrainingConfigError(f"model.refine_lr must be a finite number > 0, got {refine_lr!r}")
         if lr_schedule not in LR_SCHEDULES:
             raise TrainingConfigError(f"model.lr_schedule must be one of {LR_SCHEDULES}, got {lr_schedule!r}")
         if radar_weight != 0 and case != "radar":
@@ -339,6 +356,9 @@ class PINOModule(LightningModule):
     def test_step(self, batch: dict[str, Tensor], batch_idx: int) -> None:
         started = time.perf_counter()
         eta, phis = self.reconstructor.fields(batch["input"])
+        operator_fields = (eta, phis)
+        if self.refine_steps:
+            eta, phis = self._refined_fields(batch)
         if eta.is_cuda:
             torch.cuda.synchronize(eta.device)
         per_sample_time = (time.perf_counter() - started) / eta.shape[0]
@@ -346,15 +366,17 @@ class PINOModule(LightningModule):
         self._log_terms(terms, "test", batch_size=eta.shape[0])
         self.log("test/inference_time_s", per_sample_time, on_step=False, on_epoch=True, batch_size=eta.shape[0], sync_dist=True)
         nan = torch.full_like(batch["peak_wavelength"], float("nan"))
-        ssp_eta = ssp_phis = amplitude = nan
+        ssp_eta = ssp_phis = amplitude = operator_ssp_eta = operator_ssp_phis = nan
         if "eta" in batch:
             self._update_ssp("test", eta, phis, batch)
-            x_slice, t_slice = central_slices(eta.shape[-2], eta.shape[-1])
-            central_eta, true_eta = eta[:, x_slice, t_slice], batch["eta"][:, x_slice, t_slice]
-            ssp_eta = ssp(central_eta, true_eta).double()
-            ssp_phis = ssp(phis[:, x_slice, t_slice], batch["phis"][:, x_slice, t_slice]).double()
-            amplitude = amplitude_factor(central_eta, true_eta).double()
+            ssp_eta, ssp_phis, amplitude = self._central_scores(eta, phis, batch)
+            operator_ssp_eta, operator_ssp_phis, _ = (
+                self._central_scores(*operator_fields, batch) if self.refine_steps else (ssp_eta, ssp_phis, None)
+            )
             self.log("test/amplitude_factor", amplitude.nanmean(), on_step=False, on_epoch=True, batch_size=eta.shape[0], sync_dist=True)
+            if self.refine_steps:
+                for field, values in (("eta", operator_ssp_eta), ("phis", operator_ssp_phis)):
+                    self.log(f"test/ssp_{field}_operator", values.mean(), on_step=False, on_epoch=True, batch_size=eta.shape[0], sync_dist=True)
         row = {
             "sample": batch["sample"],
             "peak_wavelength": batch["peak_wavelength"],
@@ -365,13 +387,43 @@ class PINOModule(LightningModule):
             "ssp_phis": ssp_phis,
             "amplitude_factor": amplitude,
             "inference_time_s": torch.full_like(nan, per_sample_time),
+            "ssp_eta_operator": operator_ssp_eta,
+            "ssp_phis_operator": operator_ssp_phis,
         }
         for name, values in row.items():
             self._test_records.setdefault(name, []).append(values.detach())
 
+    @staticmethod
+    def _central_scores(eta: Tensor, phis: Tensor, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor]:
+        """Per-sample SSP(eta), SSP(Phi^s) and amplitude factor on the central region, ``(batch,)`` each."""
+        x_slice, t_slice = central_slices(eta.shape[-2], eta.shape[-1])
+        central_eta, true_eta = eta[:, x_slice, t_slice], batch["eta"][:, x_slice, t_slice]
+        return (
+            ssp(central_eta, true_eta).double(),
+            ssp(phis[:, x_slice, t_slice], batch["phis"][:, x_slice, t_slice]).double(),
+            amplitude_factor(central_eta, true_eta).double(),
+        )
+
+    @property
+    def refine_steps(self) -> int:
+        # checkpoints written before the option have none: no refinement
+        return int(self.hparams.get("refine_steps", 0))
+
+    def _refined_fields(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """Each sample's fields after instance-wise refinement on its own loss (no truth used)."""
+        truthless = {key: value for key, value in batch.items() if key not in FIELDS}
+        eta, phis, _ = refine_fields(
+            self.reconstructor,
+            lambda eta, phis, sample: self._loss_terms(eta, phis, sample)["loss"],
+            truthless,
+            steps=self.refine_steps,
+            lr=float(self.hparams.get("refine_lr", 1e-3)),
+        )
+        return eta, phis
+
     def predict_step(self, batch: dict[str, Tensor], batch_idx: int) -> dict[str, Tensor]:
         """``{"sample": (b,), "eta": (b, nx, nt) [m], "phis": (b, nx, nt) [m^2/s]}``."""
-        eta, phis = self.reconstructor.fields(batch["input"])
+        eta, phis = self._refined_fields(batch) if self.refine_steps else self.reconstructor.fields(batch["input"])
         return {"sample": batch["sample"], "eta": eta, "phis": phis}
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
