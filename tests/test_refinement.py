@@ -5,12 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-
 from _training_fixtures import write_store
+from test_module import quiet_trainer, tiny_module
+
 from pinowave.data.datamodule import WaveDataModule
 from pinowave.training.errors import TrainingConfigError
 from pinowave.training.refinement import refine_fields
-from test_module import quiet_trainer, tiny_module
 
 
 @pytest.fixture(scope="module")
