@@ -149,3 +149,46 @@ def test_a_model_reconstructs_on_a_finer_time_grid_than_it_was_trained_on(tmp_pa
     assert code == 2 and len(err.strip().splitlines()) == 1
     assert "t_stride = 3 must divide the t_stride of the model" in err
     assert not any(path.exists() for path in outputs(tmp_path / "x.h5"))
+
+
+def test_refined_reconstruction_is_the_same_from_checkpoint_and_mlflow_model(trained_run, tmp_path, capsys):  # noqa: F811
+    """``--refine_steps`` rebuilds the training loss from the model's own hyperparameters,
+    which a checkpoint and a logged model both carry; the refined fields fit that loss better."""
+    measurements = write_store(tmp_path / "measurements.h5", ground_truth=False, seed=3)
+    plain, from_checkpoint, from_mlflow = tmp_path / "plain.h5", tmp_path / "a.h5", tmp_path / "b.h5"
+    refine = ["--refine_steps", "8", "--input", str(measurements)]
+    checkpoint = trained_run.result.best_checkpoint
+    assert reconstruct(["--model", checkpoint, "--input", str(measurements), "--out", str(plain)], capsys)[0] == 0
+    code, err = reconstruct(["--model", checkpoint, *refine, "--out", str(from_checkpoint)], capsys)
+    assert code == 0, err
+    code, err = reconstruct(
+        ["--model", trained_run.result.model_uri, "--tracking_uri", trained_run.tracking_uri, *refine, "--out", str(from_mlflow)],
+        capsys,
+    )
+    assert code == 0, err
+    n = len(SPLITS)
+    fields = {path.name: WaveStore(path).read_many(range(n), ("eta", "phis")) for path in (plain, from_checkpoint, from_mlflow)}
+    for name in ("eta", "phis"):
+        np.testing.assert_allclose(fields["a.h5"][name], fields["b.h5"][name], rtol=1e-4, atol=1e-6)
+    assert not np.allclose(fields["a.h5"]["eta"], fields["plain.h5"]["eta"])
+
+    module, _ = load_checkpoint(checkpoint)
+    batch = next(iter(WaveDataModule(str(measurements), predict_split="all", batch_size=n).predict_dataloader()))
+
+    def losses(eta, phis):
+        return [
+            float(module._loss_terms(torch.from_numpy(eta[i : i + 1]), torch.from_numpy(phis[i : i + 1]), {k: v[i : i + 1] for k, v in batch.items()})["loss"])
+            for i in range(n)
+        ]
+
+    before, after = losses(**fields["plain.h5"]), losses(**fields["a.h5"])
+    assert all(b < a for a, b in zip(before, after)), (before, after)
+
+
+@pytest.mark.parametrize(("option", "value"), [("--refine_steps", "-1"), ("--refine_lr", "0")])
+def test_refinement_options_out_of_range_are_one_line(trained_run, tmp_path, capsys, option, value):  # noqa: F811
+    measurements = write_store(tmp_path / "measurements.h5", ground_truth=False, seed=3)
+    out = tmp_path / "out.h5"
+    code, err = reconstruct(["--model", trained_run.result.best_checkpoint, "--input", str(measurements), "--out", str(out), option, value], capsys)
+    assert code == 2 and option.lstrip("-") in err and len(err.strip().splitlines()) == 1, err
+    assert not any(path.exists() for path in outputs(out))

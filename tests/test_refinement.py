@@ -66,7 +66,7 @@ def test_a_refined_test_never_sees_the_truth_and_reports_the_operator_beside_it(
 
     batch = next(iter(data.test_dataloader()))
     scrambled = {**batch, "eta": torch.randn_like(batch["eta"]), "phis": torch.randn_like(batch["phis"])}
-    torch.testing.assert_close(module._refined_fields(batch)[0], module._refined_fields(scrambled)[0])
+    torch.testing.assert_close(module.refined_fields(batch)[0], module.refined_fields(scrambled)[0])
 
 
 def test_without_refinement_the_operator_columns_are_the_scores(data, tmp_path):

@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import tempfile
 from collections.abc import Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -28,7 +29,7 @@ import torch
 
 from pinowave.errors import PinowaveError, first_line
 
-__all__ = ["MODEL_ARTIFACT_PATH", "ModelLoadError", "link_metrics_to_model", "load_logged_model", "log_model"]
+__all__ = ["MODEL_ARTIFACT_PATH", "ModelLoadError", "link_metrics_to_model", "load_logged_model", "log_model", "logged_model_metadata"]
 
 MODEL_ARTIFACT_PATH = "model"
 """Name of the LoggedModel of a run: ``runs:/<run_id>/model``."""
@@ -183,6 +184,17 @@ def link_metrics_to_model(tracking_uri: str, run_id: str, metrics: Mapping[str, 
     return model.model_id
 
 
+def logged_model_metadata(model_uri: str, tracking_uri: str | None = None) -> dict[str, Any]:
+    """The ``"pinowave"`` metadata of a logged model (``{"model": hyperparameters, "data":
+    layout}``), read from its MLmodel file alone: no weights are fetched.
+
+    Raises:
+        ModelLoadError: If the URI cannot be resolved or is not a pinowave model.
+    """
+    with _resolving(model_uri, tracking_uri):
+        return _pinowave_metadata(model_uri)[0]
+
+
 def load_logged_model(model_uri: str, tracking_uri: str | None = None) -> tuple[torch.nn.Module, dict[str, Any]]:
     """The reconstructor of a logged model (eval mode, CPU) and its ``"pinowave"`` metadata.
 
@@ -202,23 +214,12 @@ def load_logged_model(model_uri: str, tracking_uri: str | None = None) -> tuple[
     Raises:
         ModelLoadError: If the URI cannot be resolved or is not a pinowave model.
     """
-    import mlflow
     from mlflow.artifacts import download_artifacts
-    from mlflow.exceptions import MlflowException
-    from mlflow.models import Model
 
     from pinowave.tracking.pyfunc import ModelFolderError, load_model_folder
-    from pinowave.tracking.settings import check_tracking_server, resolve_tracking_uri
 
-    if model_uri.startswith(("runs:/", "models:/")):
-        check_tracking_server(resolve_tracking_uri(tracking_uri))
-    previous = mlflow.get_tracking_uri()
-    mlflow.set_tracking_uri(resolve_tracking_uri(tracking_uri))
-    try:
-        model = Model.load(model_uri)
-        metadata = (model.metadata or {}).get("pinowave")
-        if metadata is None:
-            raise ModelLoadError(f"{model_uri}: not a pinowave model (no 'pinowave' metadata in MLmodel)")
+    with _resolving(model_uri, tracking_uri):
+        metadata, model = _pinowave_metadata(model_uri)
         pyfunc = model.flavors.get("python_function", {})
         if pyfunc.get("loader_module") != _LOADER_MODULE:
             raise ModelLoadError(
@@ -228,16 +229,42 @@ def load_logged_model(model_uri: str, tracking_uri: str | None = None) -> tuple[
             )
         with tempfile.TemporaryDirectory(prefix="pinowave-model-") as scratch:
             local = download_artifacts(artifact_uri=f"{model_uri.rstrip('/')}/{pyfunc['data']}", dst_path=scratch)
-            module, _ = load_model_folder(local)
+            try:
+                module, _ = load_model_folder(local)
+            except ModelFolderError as error:
+                raise ModelLoadError(f"{model_uri}: {error}") from None
+    return module, metadata
+
+
+@contextmanager
+def _resolving(model_uri: str, tracking_uri: str | None):
+    """Resolve ``model_uri`` against ``tracking_uri`` (restored after), MLflow's and the file
+    system's errors as one-line ``ModelLoadError``s."""
+    import mlflow
+    from mlflow.exceptions import MlflowException
+
+    from pinowave.tracking.settings import check_tracking_server, resolve_tracking_uri
+
+    if model_uri.startswith(("runs:/", "models:/")):
+        check_tracking_server(resolve_tracking_uri(tracking_uri))
+    previous = mlflow.get_tracking_uri()
+    mlflow.set_tracking_uri(resolve_tracking_uri(tracking_uri))
+    try:
+        yield
     except MlflowException as error:
         raise ModelLoadError(f"{model_uri}: {first_line(error.message, 'unknown MLflow error')}") from None
-    except ModelFolderError as error:
-        raise ModelLoadError(f"{model_uri}: {error}") from None
     except OSError as error:
         raise ModelLoadError(f"{model_uri}: {error}") from None
     finally:
         mlflow.set_tracking_uri(previous)
-    return module, metadata
 
 
+def _pinowave_metadata(model_uri: str) -> tuple[dict[str, Any], Any]:
+    """``(metadata["pinowave"], the MLflow Model)`` of ``model_uri`` (tracking URI already set)."""
+    from mlflow.models import Model
 
+    model = Model.load(model_uri)
+    metadata = (model.metadata or {}).get("pinowave")
+    if metadata is None:
+        raise ModelLoadError(f"{model_uri}: not a pinowave model (no 'pinowave' metadata in MLmodel)")
+    return metadata, model

@@ -8,6 +8,7 @@ Batches are the dicts of :mod:`pinowave.data.datamodule`.
 
 from __future__ import annotations
 
+import inspect
 import math
 import pickle
 import time
@@ -31,10 +32,14 @@ from pinowave.training.loss import PINOLoss, RadarObservation
 from pinowave.training.reconstructor import WaveReconstructor
 from pinowave.training.refinement import refine_fields
 
-__all__ = ["DATA_LAYOUT_KEY", "PINOModule", "TEST_TABLE_COLUMNS", "load_checkpoint"]
+__all__ = ["DATA_LAYOUT_KEY", "INFERENCE_SETTINGS", "PINOModule", "TEST_TABLE_COLUMNS", "load_checkpoint"]
 
 DATA_LAYOUT_KEY = "pinowave_data_layout"
 """Checkpoint entry with the data layout (``WaveDataModule.layout()``) the model was trained on."""
+
+INFERENCE_SETTINGS = ("refine_steps", "refine_lr")
+"""Model settings of how a trained network answers, not of the network: a test or predict of
+a checkpoint takes them from its config and command line, not from the checkpoint."""
 
 LR_SCHEDULES = ("step", "budget")
 """Values of ``PINOModule(lr_schedule=...)``."""
@@ -202,6 +207,28 @@ class PINOModule(LightningModule):
         self._test_records: dict[str, list[Tensor]] = {}
         self._epoch_started = 0.0
 
+    @classmethod
+    def for_inference(
+        cls, reconstructor: WaveReconstructor, hyperparameters: dict[str, Any], *, dt: float, **settings: Any
+    ) -> PINOModule:
+        """A module around an already trained ``reconstructor`` (eval mode), with the loss of its
+        training ``hyperparameters`` on a grid of time step ``dt`` [s] (a finer one than in
+        training after ``PINO.refine_time``), for instance-wise refinement of a loaded model.
+
+        Args:
+            reconstructor: The trained reconstructor; used as it is, not copied.
+            hyperparameters: The training module's hyperparameters (a checkpoint's, or a logged
+                model's ``metadata["pinowave"]["model"]``); keys this version does not know are
+                ignored.
+            dt: Time step of the fields the reconstructor gives [s].
+            settings: Overrides, e.g. ``refine_steps`` and ``refine_lr``.
+        """
+        known = inspect.signature(cls.__init__).parameters
+        values = {key: value for key, value in hyperparameters.items() if key in known and key != "self"}
+        module = cls(**{**values, "dt": float(dt), **settings})
+        module.reconstructor = reconstructor
+        return module.eval()
+
     # ------------------------------------------------------------------ configuration
     def configure_models(self) -> None:
         h = self.hparams
@@ -358,7 +385,7 @@ class PINOModule(LightningModule):
         eta, phis = self.reconstructor.fields(batch["input"])
         operator_fields = (eta, phis)
         if self.refine_steps:
-            eta, phis = self._refined_fields(batch)
+            eta, phis = self.refined_fields(batch)
         if eta.is_cuda:
             torch.cuda.synchronize(eta.device)
         per_sample_time = (time.perf_counter() - started) / eta.shape[0]
@@ -409,8 +436,10 @@ class PINOModule(LightningModule):
         # checkpoints written before the option have none: no refinement
         return int(self.hparams.get("refine_steps", 0))
 
-    def _refined_fields(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
-        """Each sample's fields after instance-wise refinement on its own loss (no truth used)."""
+    def refined_fields(self, batch: dict[str, Tensor]) -> tuple[Tensor, Tensor]:
+        """Each sample's ``(eta, phis)``, ``(batch, nx, nt)`` each, after ``refine_steps`` Adam
+        steps on its own loss (:func:`~pinowave.training.refinement.refine_fields`); the
+        batch's truth, if any, is dropped first."""
         truthless = {key: value for key, value in batch.items() if key not in FIELDS}
         eta, phis, _ = refine_fields(
             self.reconstructor,
@@ -423,7 +452,7 @@ class PINOModule(LightningModule):
 
     def predict_step(self, batch: dict[str, Tensor], batch_idx: int) -> dict[str, Tensor]:
         """``{"sample": (b,), "eta": (b, nx, nt) [m], "phis": (b, nx, nt) [m^2/s]}``."""
-        eta, phis = self._refined_fields(batch) if self.refine_steps else self.reconstructor.fields(batch["input"])
+        eta, phis = self.refined_fields(batch) if self.refine_steps else self.reconstructor.fields(batch["input"])
         return {"sample": batch["sample"], "eta": eta, "phis": phis}
 
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:

@@ -50,7 +50,7 @@ from pinowave.tracking.settings import MlflowSettings, resolve_tracking_uri
 from pinowave.tracking.summary import print_summary
 from pinowave.training.callbacks import BEST_EPOCH_KEY, BEST_PREFIX, EPOCHS_RUN_KEY, FitHistory, RandomStates
 from pinowave.training.errors import TrainingConfigError
-from pinowave.training.module import DATA_LAYOUT_KEY, PINOModule, load_checkpoint, read_checkpoint
+from pinowave.training.module import DATA_LAYOUT_KEY, INFERENCE_SETTINGS, PINOModule, load_checkpoint, read_checkpoint
 
 __all__ = ["FitResult", "PinowaveCLI", "main"]
 
@@ -215,7 +215,9 @@ class PinowaveCLI(LightningCLI):
 
     def _parse_ckpt_path(self) -> None:
         # A checkpoint's model hyperparameters include the linked sizes, which are link
-        # targets and cannot be parsed; they are recomputed from the data module anyway.
+        # targets and cannot be parsed; they are recomputed from the data module anyway. The
+        # inference settings (refinement) are the config's: they say how to answer, not what
+        # network answers.
         subcommand = self.config.get("subcommand")
         if not subcommand:
             return
@@ -226,7 +228,7 @@ class PinowaveCLI(LightningCLI):
         checkpoint = read_checkpoint(str(ckpt_path))
         self._checkpoint_layout = (str(ckpt_path), dict(checkpoint[DATA_LAYOUT_KEY]))
         hparams = dict(checkpoint.get("hyper_parameters", {}))
-        for name in ("_instantiator", "_class_path", "case", *LINKED_MODEL_ARGUMENTS):
+        for name in ("_instantiator", "_class_path", "case", *LINKED_MODEL_ARGUMENTS, *INFERENCE_SETTINGS):
             hparams.pop(name, None)
         if not hparams:
             return

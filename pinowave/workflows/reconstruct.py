@@ -27,7 +27,7 @@ from typing import Optional
 
 import numpy as np
 import torch
-from jsonargparse.typing import PositiveInt
+from jsonargparse.typing import NonNegativeInt, PositiveFloat, PositiveInt
 
 from pinowave.sensors import RADAR
 from pinowave.training.errors import ReconstructionError
@@ -44,6 +44,8 @@ def reconstruct(
     tracking_uri: Optional[str] = None,
     overwrite: bool = False,
     t_stride: Optional[PositiveInt] = None,
+    refine_steps: NonNegativeInt = 0,
+    refine_lr: PositiveFloat = 1e-3,
 ) -> dict[str, float]:
     """Reconstruct every sample of a measurement file and write a wave store (module docstring).
 
@@ -61,6 +63,11 @@ def reconstruct(
             own). A divisor of the model's ``t_stride`` reconstructs a buoy model on a finer
             time grid than it was trained on (``PINO.refine_time``): a model of
             ``conf/cpu_buoy.yaml`` (dt = 0.8 s) gives the paper's 0.2 s grid with ``1``.
+        refine_steps: Instance-wise refinement (0: off): each sample's fields come from a copy
+            of the model fine-tuned for this many Adam steps on that sample's own training
+            loss (measurements and physics, no truth; ``pinowave.training.refinement``). More
+            accurate, and slower by about the cost of that many training steps of one sample.
+        refine_lr: Adam's learning rate of the refinement.
 
     Returns:
         ``{"samples": n, "mean_time_s": ..., "max_time_s": ...}``.
@@ -83,6 +90,14 @@ def reconstruct(
     )
     target = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     reconstructor = reconstructor.to(target).eval()
+    refiner = None
+    if refine_steps:
+        from pinowave.training.module import PINOModule
+
+        refiner = PINOModule.for_inference(
+            reconstructor, _training_hyperparameters(model, tracking_uri), dt=data.dt,
+            refine_steps=refine_steps, refine_lr=refine_lr,
+        ).to(target)
 
     loader = data.predict_dataloader()
     eta = np.empty((len(data.dataset("predict")), data.nx, data.nt), np.float32)
@@ -98,7 +113,12 @@ def reconstruct(
             warmed_up = True
         _synchronize(target)
         started = time.perf_counter()
-        eta_batch, phis_batch = reconstructor.fields(measurements)
+        if refiner is None:
+            eta_batch, phis_batch = reconstructor.fields(measurements)
+        else:
+            eta_batch, phis_batch = refiner.refined_fields(
+                {key: value.to(target) for key, value in batch.items() if isinstance(value, torch.Tensor)}
+            )
         _synchronize(target)
         n = measurements.shape[0]
         times[row : row + n] = (time.perf_counter() - started) / n
@@ -184,6 +204,16 @@ def load_reconstructor(model: str, tracking_uri: str | None) -> tuple[torch.nn.M
         raise ReconstructionError(f"{model}: no such checkpoint file or MLflow model URI")
     module, metadata = load_logged_model(model, tracking_uri)
     return module, dict(metadata["data"]), f"pinowave reconstruct, MLflow model {model}"
+
+
+def _training_hyperparameters(model: str, tracking_uri: str | None) -> dict:
+    """The training module's hyperparameters of a checkpoint or logged model (for its loss)."""
+    from pinowave.tracking.models import logged_model_metadata
+    from pinowave.training.module import read_checkpoint
+
+    if Path(model).is_file():
+        return dict(read_checkpoint(model)["hyper_parameters"])
+    return dict(logged_model_metadata(model, tracking_uri)["model"])
 
 
 def _synchronize(device: torch.device) -> None:
