@@ -205,3 +205,20 @@ def test_scores_against_the_recorded_future_and_the_baselines(trained_run, tmp_p
     )
     assert code == 2 and len(stderr.strip().splitlines()) == 1
     assert "scored.h5.skill.csv: already exists" in stderr and not out.exists()
+
+
+def test_a_refined_forecast_propagates_the_refined_reconstruction(trained_run, tmp_path, capsys):  # noqa: F811
+    """``--refine_steps`` refines each reconstruction on its own loss before the HOSM run, so
+    the forecast changes with it (the refinement itself: tests/test_refinement.py)."""
+    model = trained_run.result.best_checkpoint
+    outputs = {}
+    for steps in (0, 8):
+        out = tmp_path / f"forecast{steps}.h5"
+        code, _, stderr = _forecast(
+            ["--model", model, "--input", trained_run.store, "--out", out, "--horizon", 2, "--split", "test",
+             "--refine_steps", steps], capsys,
+        )
+        assert code == 0, stderr
+        with h5py.File(out, "r") as file:
+            outputs[steps] = file["eta"][()]
+    assert not np.allclose(outputs[0], outputs[8]) and np.isfinite(outputs[8]).all()

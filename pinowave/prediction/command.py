@@ -36,6 +36,7 @@ from typing import Literal, Optional, Union
 
 import numpy as np
 import torch
+from jsonargparse.typing import NonNegativeInt, PositiveFloat
 
 from pinowave.prediction.errors import ForecastError
 from pinowave.prediction.forecast import (
@@ -95,6 +96,8 @@ def forecast(
     experiment: Optional[str] = None,
     overwrite: bool = False,
     progress: bool = True,
+    refine_steps: NonNegativeInt = 0,
+    refine_lr: PositiveFloat = 1e-3,
 ) -> ForecastSummary:
     """Forecast every sample of a split of a measurement file (module docstring).
 
@@ -121,6 +124,9 @@ def forecast(
         experiment: Log the scores to an MLflow run in this experiment (with score).
         overwrite: Replace an existing output file.
         progress: Show a progress bar.
+        refine_steps: Instance-wise refinement of each reconstruction before it is propagated
+            (0: off), as ``pinowave reconstruct --refine_steps``.
+        refine_lr: Adam's learning rate of the refinement.
 
     Returns:
         A :class:`ForecastSummary`.
@@ -129,7 +135,7 @@ def forecast(
         ForecastError, StoreError, CheckpointError, ModelLoadError: one line, nothing written.
     """
     from pinowave.data.output_files import check_output_path
-    from pinowave.workflows.reconstruct import load_model_and_data
+    from pinowave.workflows.reconstruct import fields_function, load_model_and_data
 
     out_path, input_path = Path(out), Path(input)
     _check_settings(horizon, order, batch_size, energy_fraction, score, experiment, max_wavenumber, time_step)
@@ -156,15 +162,15 @@ def forecast(
     propagation = propagation_settings(reconstructor, data.dx, data.dt, max_wavenumber, time_step)
     target = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     reconstructor = reconstructor.to(target).eval()
+    fields_of = fields_function(reconstructor, model, tracking_uri, data, refine_steps=refine_steps, refine_lr=refine_lr, device=target)
 
     parts: list[dict[str, np.ndarray]] = []
     scores: list[dict[str, np.ndarray]] = []
     timing = {"reconstruction": 0.0, "propagation": 0.0}
     with _progress_bar(progress, len(samples)) as (bar, task):
         for batch in data.predict_dataloader():
-            measurements = batch["input"].to(target)
             started = time.perf_counter()
-            eta, phis = reconstructor.fields(measurements)
+            eta, phis = fields_of(batch)
             eta, phis = eta.double().cpu(), phis.double().cpu()
             reconstructed = time.perf_counter()
             result = forecast_fields(
@@ -176,7 +182,7 @@ def forecast(
             parts.append(_arrays(result, eta, points, batch["sample"].numpy()))
             if truth is not None:
                 scores.append(_score(result, eta, phis, batch, truth, state, order, data))
-            bar.advance(task, measurements.shape[0])
+            bar.advance(task, eta.shape[0])
 
     arrays = {name: np.concatenate([part[name] for part in parts]) for name in parts[0]}
     if not np.isfinite(arrays["eta"][arrays["diverged"] == 0]).all():

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import os
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Optional
 
@@ -32,7 +32,7 @@ from jsonargparse.typing import NonNegativeInt, PositiveFloat, PositiveInt
 from pinowave.sensors import RADAR
 from pinowave.training.errors import ReconstructionError
 
-__all__ = ["load_model_and_data", "load_reconstructor", "main", "reconstruct"]
+__all__ = ["fields_function", "load_model_and_data", "load_reconstructor", "main", "reconstruct"]
 
 
 def reconstruct(
@@ -90,14 +90,7 @@ def reconstruct(
     )
     target = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     reconstructor = reconstructor.to(target).eval()
-    refiner = None
-    if refine_steps:
-        from pinowave.training.module import PINOModule
-
-        refiner = PINOModule.for_inference(
-            reconstructor, _training_hyperparameters(model, tracking_uri), dt=data.dt,
-            refine_steps=refine_steps, refine_lr=refine_lr,
-        ).to(target)
+    fields_of = fields_function(reconstructor, model, tracking_uri, data, refine_steps=refine_steps, refine_lr=refine_lr, device=target)
 
     loader = data.predict_dataloader()
     eta = np.empty((len(data.dataset("predict")), data.nx, data.nt), np.float32)
@@ -113,12 +106,7 @@ def reconstruct(
             warmed_up = True
         _synchronize(target)
         started = time.perf_counter()
-        if refiner is None:
-            eta_batch, phis_batch = reconstructor.fields(measurements)
-        else:
-            eta_batch, phis_batch = refiner.refined_fields(
-                {key: value.to(target) for key, value in batch.items() if isinstance(value, torch.Tensor)}
-            )
+        eta_batch, phis_batch = fields_of(batch)
         _synchronize(target)
         n = measurements.shape[0]
         times[row : row + n] = (time.perf_counter() - started) / n
@@ -204,6 +192,29 @@ def load_reconstructor(model: str, tracking_uri: str | None) -> tuple[torch.nn.M
         raise ReconstructionError(f"{model}: no such checkpoint file or MLflow model URI")
     module, metadata = load_logged_model(model, tracking_uri)
     return module, dict(metadata["data"]), f"pinowave reconstruct, MLflow model {model}"
+
+
+def fields_function(
+    reconstructor: torch.nn.Module,
+    model: str,
+    tracking_uri: str | None,
+    data,
+    *,
+    refine_steps: int,
+    refine_lr: float,
+    device: torch.device,
+) -> Callable[[dict], tuple[torch.Tensor, torch.Tensor]]:
+    """``batch -> (eta, phis)``, each ``(batch, nx, nt)`` on ``device`` without gradients: the
+    reconstructor's fields, or with ``refine_steps`` its instance-wise refined ones (the loss
+    rebuilt from the training hyperparameters of ``model``, on the grid of ``data``)."""
+    if not refine_steps:
+        return lambda batch: reconstructor.fields(batch["input"].to(device))
+    from pinowave.training.module import PINOModule
+
+    refiner = PINOModule.for_inference(
+        reconstructor, _training_hyperparameters(model, tracking_uri), dt=data.dt, refine_steps=refine_steps, refine_lr=refine_lr
+    ).to(device)
+    return lambda batch: refiner.refined_fields({key: value.to(device) for key, value in batch.items() if isinstance(value, torch.Tensor)})
 
 
 def _training_hyperparameters(model: str, tracking_uri: str | None) -> dict:
