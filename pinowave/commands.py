@@ -13,10 +13,11 @@ from __future__ import annotations
 import inspect
 import re
 import sys
-from collections.abc import Callable, Collection, Sequence
+from collections.abc import Callable, Collection, Iterator, Sequence
+from contextlib import contextmanager
 from typing import Any, get_type_hints
 
-__all__ = ["command_status", "run_command"]
+__all__ = ["command_status", "run_command", "sample_progress"]
 
 
 def _parser(
@@ -140,3 +141,18 @@ def command_status(call: Callable[[], object], describe: Callable[[BaseException
     except SystemExit as exit_:
         return exit_.code if isinstance(exit_.code, int) else 0
     return 0
+
+
+@contextmanager
+def sample_progress(label: str, total: int, *, enabled: bool = True) -> Iterator[Callable[[int], None]]:
+    """A progress bar on stderr over ``total`` samples (rich); yields ``advance(n_done)``."""
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    bar = Progress(
+        TextColumn(f"[bold]{label}[/]"), BarColumn(), MofNCompleteColumn(), TextColumn("samples"), TimeElapsedColumn(),
+        console=Console(file=sys.stderr, highlight=False), disable=not enabled,
+    )
+    with bar:
+        task = bar.add_task(label, total=total)
+        yield lambda n: bar.advance(task, n)

@@ -26,7 +26,6 @@ when ``--experiment`` names an experiment.
 from __future__ import annotations
 
 import math
-import sys
 import time
 import warnings
 from collections.abc import Sequence
@@ -38,6 +37,7 @@ import numpy as np
 import torch
 from jsonargparse.typing import NonNegativeInt, PositiveFloat
 
+from pinowave.commands import sample_progress
 from pinowave.prediction.errors import ForecastError
 from pinowave.prediction.forecast import (
     DEFAULT_FORECAST_ORDER,
@@ -167,7 +167,7 @@ def forecast(
     parts: list[dict[str, np.ndarray]] = []
     scores: list[dict[str, np.ndarray]] = []
     timing = {"reconstruction": 0.0, "propagation": 0.0}
-    with _progress_bar(progress, len(samples)) as (bar, task):
+    with sample_progress("forecast", len(samples), enabled=progress) as advance:
         for batch in data.predict_dataloader():
             started = time.perf_counter()
             eta, phis = fields_of(batch)
@@ -182,7 +182,7 @@ def forecast(
             parts.append(_arrays(result, eta, points, batch["sample"].numpy()))
             if truth is not None:
                 scores.append(_score(result, eta, phis, batch, truth, state, order, data))
-            bar.advance(task, eta.shape[0])
+            advance(eta.shape[0])
 
     arrays = {name: np.concatenate([part[name] for part in parts]) for name in parts[0]}
     if not np.isfinite(arrays["eta"][arrays["diverged"] == 0]).all():
@@ -402,25 +402,6 @@ def _write_scores(out: Path, summary: ForecastSummary, arrays: dict, first_futur
         x=arrays["x"], t=arrays["t"], eta=arrays["eta"][0], zone=arrays["zone"][0].astype(bool), eta_true=first_future,
         point_x=arrays["point_x"], path=panel_path, title=f"sample {int(arrays['sample'][0])}",
     )
-
-
-class _progress_bar:
-    def __init__(self, enabled: bool, total: int) -> None:
-        from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-        self._bar = Progress(
-            TextColumn("[bold]forecast[/]"), BarColumn(), MofNCompleteColumn(), TextColumn("samples"), TimeElapsedColumn(),
-            console=Console(file=sys.stderr, highlight=False), disable=not enabled,
-        )
-        self._total = total
-
-    def __enter__(self):
-        self._bar.__enter__()
-        return self._bar, self._bar.add_task("forecast", total=self._total)
-
-    def __exit__(self, *exc_info):
-        return self._bar.__exit__(*exc_info)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

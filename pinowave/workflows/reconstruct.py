@@ -29,6 +29,7 @@ import numpy as np
 import torch
 from jsonargparse.typing import NonNegativeInt, PositiveFloat, PositiveInt
 
+from pinowave.commands import sample_progress
 from pinowave.sensors import RADAR
 from pinowave.training.errors import ReconstructionError
 
@@ -46,6 +47,7 @@ def reconstruct(
     t_stride: Optional[PositiveInt] = None,
     refine_steps: NonNegativeInt = 0,
     refine_lr: PositiveFloat = 1e-3,
+    progress: bool = True,
 ) -> dict[str, float]:
     """Reconstruct every sample of a measurement file and write a wave store (module docstring).
 
@@ -68,6 +70,7 @@ def reconstruct(
             loss (measurements and physics, no truth; ``pinowave.training.refinement``). More
             accurate, and slower by about the cost of that many training steps of one sample.
         refine_lr: Adam's learning rate of the refinement.
+        progress: Show a progress bar (on stderr).
 
     Returns:
         ``{"samples": n, "mean_time_s": ..., "max_time_s": ...}``.
@@ -99,22 +102,24 @@ def reconstruct(
     inputs, calibration = [], []
     row = 0
     warmed_up = False
-    for batch in loader:
-        measurements = batch["input"].to(target)
-        if not warmed_up:
-            reconstructor.fields(measurements)  # first call pays for allocations and FFT plans
-            warmed_up = True
-        _synchronize(target)
-        started = time.perf_counter()
-        eta_batch, phis_batch = fields_of(batch)
-        _synchronize(target)
-        n = measurements.shape[0]
-        times[row : row + n] = (time.perf_counter() - started) / n
-        eta[row : row + n] = eta_batch.cpu().numpy()
-        phis[row : row + n] = phis_batch.cpu().numpy()
-        inputs.append(batch["input"].numpy())
-        calibration.append(batch["eta_cal"].numpy())
-        row += n
+    with sample_progress("reconstruct", len(eta), enabled=progress) as advance:
+        for batch in loader:
+            measurements = batch["input"].to(target)
+            if not warmed_up:
+                reconstructor.fields(measurements)  # first call pays for allocations and FFT plans
+                warmed_up = True
+            _synchronize(target)
+            started = time.perf_counter()
+            eta_batch, phis_batch = fields_of(batch)
+            _synchronize(target)
+            n = measurements.shape[0]
+            times[row : row + n] = (time.perf_counter() - started) / n
+            eta[row : row + n] = eta_batch.cpu().numpy()
+            phis[row : row + n] = phis_batch.cpu().numpy()
+            inputs.append(batch["input"].numpy())
+            calibration.append(batch["eta_cal"].numpy())
+            row += n
+            advance(n)
     if not np.isfinite(eta).all() or not np.isfinite(phis).all():
         raise ReconstructionError(f"{model}: the reconstruction of {input_path} is not finite (NaN/inf); nothing written")
 
@@ -289,7 +294,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``pinowave reconstruct``; ``argv`` excludes the subcommand."""
     from pinowave.commands import run_command
 
-    return run_command(reconstruct, argv, prog="pinowave reconstruct", description=__doc__.split("\n\n")[0], report=_report)
+    return run_command(
+        reconstruct, argv, prog="pinowave reconstruct", description=__doc__.split("\n\n")[0], report=_report,
+        skip={"progress"},
+    )
 
 
 def _report(summary: dict[str, float], options: dict) -> None:
