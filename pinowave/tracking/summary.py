@@ -22,6 +22,8 @@ _METRIC_ROWS: tuple[tuple[str, str, str], ...] = (
     ("test/ssp_eta", "test SSP(eta), mean", "{:.4f}"),
     ("test/ssp_eta_var", "test SSP(eta), variance", "{:.6f}"),
     ("test/ssp_phis", "test SSP(Phi^s), mean", "{:.4f}"),
+    ("test/ssp_eta_operator", "test SSP(eta) before refinement", "{:.4f}"),
+    ("test/ssp_phis_operator", "test SSP(Phi^s) before refinement", "{:.4f}"),
     ("test/amplitude_factor", "test amplitude factor (1: right size)", "{:.3f}"),
     ("test/inference_time_s", "reconstruction time per sample", "{:.4f} s"),
 )
