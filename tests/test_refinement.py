@@ -79,10 +79,10 @@ def test_without_refinement_the_operator_columns_are_the_scores(data, tmp_path):
 @pytest.mark.parametrize(
     ("overrides", "message"),
     [
-        ({"refine_steps": -1}, "model.refine_steps must be an integer >= 0, got -1"),
-        ({"refine_steps": 2.5}, "model.refine_steps must be an integer >= 0, got 2.5"),
-        ({"refine_lr": 0.0}, "model.refine_lr must be a finite number > 0, got 0.0"),
-        ({"refine_lr": float("nan")}, "model.refine_lr must be a finite number > 0, got nan"),
+        ({"refine_steps": -1}, "model.refine_steps = -1: must be an integer >= 0"),
+        ({"refine_steps": 2.5}, "model.refine_steps = 2.5: must be an integer >= 0"),
+        ({"refine_lr": 0.0}, "model.refine_lr = 0.0: must be a positive number"),
+        ({"refine_lr": float("nan")}, "model.refine_lr = nan: must be a positive number"),
     ],
 )
 def test_refinement_settings_out_of_range_fail_in_one_line(data, overrides, message):

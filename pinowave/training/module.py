@@ -22,6 +22,7 @@ from lightning.pytorch import LightningModule
 from lightning.pytorch.callbacks import Timer
 from torch import Tensor, nn
 
+from pinowave.configs import POSITIVE, at_least, require
 from pinowave.errors import first_line
 from pinowave.metrics import SSP, amplitude_factor, ssp
 from pinowave.models import PINO, count_weights
@@ -188,10 +189,8 @@ class PINOModule(LightningModule):
         refine_lr: float = 1e-3,
     ) -> None:
         super().__init__()
-        if isinstance(refine_steps, bool) or not isinstance(refine_steps, int) or refine_steps < 0:
-            raise TrainingConfigError(f"model.refine_steps must be an integer >= 0, got {refine_steps!r}")
-        if not (isinstance(refine_lr, (int, float)) and math.isfinite(refine_lr) and refine_lr > 0):
-            raise TrainingConfigError(f"model.refine_lr must be a finite number > 0, got {refine_lr!r}")
+        require(refine_steps, at_least(0), "model.refine_steps", TrainingConfigError)
+        require(refine_lr, POSITIVE, "model.refine_lr", TrainingConfigError)
         if lr_schedule not in LR_SCHEDULES:
             raise TrainingConfigError(f"model.lr_schedule must be one of {LR_SCHEDULES}, got {lr_schedule!r}")
         if radar_weight != 0 and case != "radar":
