@@ -29,6 +29,7 @@ model:
   time_padding: 3      # 125 -> 128 along t, a fast FFT length; the padded record is 102.4 s as with 250 + 6 at dt = 0.4 s
   lr: 0.005            # peak of the budget schedule: test SSP(eta) 0.1350 against 0.1359 at 0.003, paired -0.0019 on 166 of 180 samples (docs/ablation.md)
   lr_schedule: budget  # linear decay to 0 over the 28 min (docs/ablation.md: test SSP(eta) 0.1471 against 0.1533, better on 211 of 211 samples)
+  refine_steps: 0      # instance-wise refinement at test/predict, off: 160 steps (--model.refine_steps 160) take about 19 s a sample on 2 cores (docs/training.md, "Instance-wise refinement")
 data:
   path: data/paper.h5
   generate_config: paper            # a packaged generation config (pinowave/conf/data/paper.yaml), or a YAML path
