@@ -149,6 +149,25 @@ def test_a_stream_of_other_settings_is_not_resumed(trained_run, record, tmp_path
     assert code == 0 and "resumed at update" in stdout
 
 
+def test_a_refined_stream_forecasts_from_the_refined_reconstruction(trained_run, record, tmp_path, capsys):  # noqa: F811
+    """``--refine_steps`` refines each window on its own loss (its buoys and the physics)
+    before the forecast; the forecast changes with it, and a stream is resumed only with the
+    refinement it was started with."""
+    model = trained_run.result.best_checkpoint
+    streamed = {}
+    for steps in (0, 6):
+        out = tmp_path / f"stream{steps}.h5"
+        code, _, stderr = _stream(_argv(model, record, out, "--stop", 40, "--refine_steps", steps), capsys)
+        assert code == 0, stderr
+        streamed[steps] = read_stream(out)
+    done = streamed[6]["status"] == 1
+    assert done.any() and (streamed[0]["status"] == streamed[6]["status"]).all()
+    assert np.isfinite(streamed[6]["point_eta"][done]).all()
+    assert not np.allclose(streamed[0]["point_eta"][done], streamed[6]["point_eta"][done])
+    code, _, stderr = _stream(_argv(model, record, tmp_path / "stream6.h5", "--stop", 40, "--refine_steps", 3), capsys)
+    assert code == 2 and "refine_steps = 6, now 3" in stderr, stderr
+
+
 @pytest.mark.parametrize(
     ("extra", "message"),
     [

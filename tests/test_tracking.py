@@ -20,7 +20,7 @@ from pinowave.tracking.figures import ssp_heatmap
 from pinowave.tracking.logger import flatten_config
 from pinowave.tracking.models import ModelLoadError, load_logged_model
 from pinowave.tracking.settings import DEFAULT_TRACKING_URI, resolve_tracking_uri, ui_command
-from pinowave.training.module import load_checkpoint
+from pinowave.training.module import PINOModule, load_checkpoint
 from pinowave.workflows.runner import fit_from_config
 
 TEST_SAMPLES = [i for i, s in enumerate(SPLITS) if s == 2]
@@ -98,6 +98,12 @@ def test_logged_model_loads_with_mlflow_and_matches_the_best_checkpoint(run, tra
         expected = checkpointed(measurements)
         torch.testing.assert_close(torch.from_numpy(logged.predict(measurements.numpy())), expected)
         torch.testing.assert_close(torch.from_numpy(registered.predict(measurements.numpy())), expected)
+    # params={"refine_steps": N}: each sample refined on its own loss, as the checkpoint's module does it
+    batch = next(iter(data.test_dataloader()))
+    refiner = PINOModule.for_inference(checkpointed.reconstructor, dict(checkpointed.hparams), dt=layout["dt"], refine_steps=3)
+    refined = logged.predict(measurements.numpy(), params={"refine_steps": 3})
+    torch.testing.assert_close(torch.from_numpy(refined), refiner.refined_fields(batch)[0], atol=1e-5, rtol=1e-4)
+    assert not np.allclose(refined, expected.numpy())
     # an MLflow 3 LoggedModel of the run: listed as its output, with the model's params
     [model] = client.search_logged_models(experiment_ids=[info.info.experiment_id])
     assert model.source_run_id == run_id and model.name == "model" and model.status.to_int() == 2  # READY

@@ -162,7 +162,7 @@ def forecast(
     propagation = propagation_settings(reconstructor, data.dx, data.dt, max_wavenumber, time_step)
     target = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     reconstructor = reconstructor.to(target).eval()
-    fields_of = fields_function(reconstructor, model, tracking_uri, data, refine_steps=refine_steps, refine_lr=refine_lr, device=target)
+    fields_of = fields_function(reconstructor, model, tracking_uri, dt=data.dt, refine_steps=refine_steps, refine_lr=refine_lr, device=target)
 
     parts: list[dict[str, np.ndarray]] = []
     scores: list[dict[str, np.ndarray]] = []

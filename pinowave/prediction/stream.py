@@ -49,7 +49,7 @@ import math
 import os
 import sys
 import time as clock
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Optional, Union
@@ -57,6 +57,7 @@ from typing import TYPE_CHECKING, Optional, Union
 import h5py
 import numpy as np
 import torch
+from jsonargparse.typing import NonNegativeInt, PositiveFloat
 
 from pinowave.prediction.errors import ForecastError
 from pinowave.prediction.forecast import DEFAULT_FORECAST_ORDER, forecast_fields
@@ -146,6 +147,8 @@ def stream(
     energy_fraction: float = 0.9,
     max_wavenumber: Optional[float] = None,
     time_step: Optional[float] = None,
+    refine_steps: NonNegativeInt = 0,
+    refine_lr: PositiveFloat = 1e-3,
     device: Optional[str] = None,
     tracking_uri: Optional[str] = None,
     experiment: Optional[str] = None,
@@ -179,6 +182,11 @@ def stream(
         energy_fraction: Variance fraction of the energetic band (predictable zone).
         max_wavenumber: Largest wavenumber [rad/m] of the propagation (default as forecast).
         time_step: Largest HOSM step [s] (default: the model's time step).
+        refine_steps: Instance-wise refinement of each window's reconstruction before it is
+            propagated (0: off), as ``pinowave forecast --refine_steps``: Adam steps on the
+            window's own loss (its buoys and the physics). Each step costs about a training
+            step of one sample, so the update takes longer; ``reconstruction_s`` includes it.
+        refine_lr: Adam's learning rate of the refinement.
         device: cpu, cuda, ... (default: cuda if available).
         tracking_uri: MLflow tracking URI (model URIs, and the run with ``experiment``).
         experiment: Log latency and skill to an MLflow run in this experiment.
@@ -240,6 +248,7 @@ def stream(
         "time": time, "variables": variables, "units": units, "time_units": time_units, "tolerance": tolerance, "horizon": horizon, "every": every, "order": order,
         "points": points.tolist(), "start": start, "stop": stop, "fields": fields, "skill_bin": skill_bin,
         "max_gap": max_gap, "state": state, "energy_fraction": energy_fraction, **propagation,
+        "refine_steps": refine_steps, "refine_lr": refine_lr,
         "buoy_index": setup.buoy_index.tolist(), "names": list(record.names),
     }
     static = {
@@ -283,9 +292,14 @@ def stream(
         raise
     file = _publish(part, out_path)
     target = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
-    reconstructor = reconstructor.to(target).eval()
+    from pinowave.workflows.reconstruct import fields_function
+
+    fields_of = fields_function(
+        reconstructor.to(target).eval(), model, tracking_uri, dt=dt, refine_steps=refine_steps, refine_lr=refine_lr,
+        device=target,
+    )
     walk = _Walk(
-        record=record, t_stride=t_stride, reconstructor=reconstructor, device=target, x=x, t=t, sensor_x=sensor_x,
+        record=record, t_stride=t_stride, fields_of=fields_of, sensor_index=buoys_on_model, x=x, t=t, sensor_x=sensor_x,
         depth=float(layout["depth"]), horizon=horizon, state=state, order=order, energy_fraction=energy_fraction,
         propagation=propagation, points=points, n_buoys=n_buoys, lead=lead, lead_bin=lead_bin, bin_edges=bin_edges,
         fields=fields,
@@ -365,8 +379,8 @@ class _Walk:
 
     record: "BuoyRecord"
     t_stride: int
-    reconstructor: torch.nn.Module
-    device: torch.device
+    fields_of: Callable[[dict], tuple[torch.Tensor, torch.Tensor]]  # batch -> (eta, phis), refined or not
+    sensor_index: np.ndarray  # grid indices of the buoys of the window
     x: np.ndarray
     t: np.ndarray
     sensor_x: tuple[float, float]
@@ -409,10 +423,19 @@ class _Walk:
             row["eta"] = np.full((self.x.size, n_lead), np.nan, np.float32)
         if not any(first <= begin and end < stop for first, stop in self.record.segments):
             return row  # the window spans a gap longer than max_gap
-        window = self.record.eta[:, begin : end + 1 : self.t_stride]
+        taken = slice(begin, end + 1, self.t_stride)
+        window = torch.from_numpy(self.record.eta[None, :, taken].astype(np.float32))
+        # The batch of one window as the data module gives it, for the loss of a refinement;
+        # filled gaps are left out of its sensor term, as in training on an imported record.
+        batch = {
+            "input": window,
+            "eta_cal": window,
+            "eta_cal_valid": torch.from_numpy(np.ascontiguousarray(self.record.valid[None, :, taken])),
+            "sensor_index": torch.from_numpy(self.sensor_index[None].astype(np.int64)),
+        }
         started = clock.perf_counter()
         with torch.no_grad():
-            eta, phis = self.reconstructor.fields(torch.from_numpy(window[None].astype(np.float32)).to(self.device))
+            eta, phis = self.fields_of(batch)
             eta, phis = eta.double().cpu(), phis.double().cpu()
         reconstructed = clock.perf_counter()
         result = forecast_fields(

@@ -88,7 +88,7 @@ def log_model(
     from mlflow import MlflowClient
     from mlflow.entities import LoggedModelOutput
     from mlflow.models import ModelSignature
-    from mlflow.types import Schema, TensorSpec
+    from mlflow.types import ParamSchema, ParamSpec, Schema, TensorSpec
 
     from pinowave import __version__
     from pinowave.tracking.pyfunc import write_model_folder
@@ -96,6 +96,8 @@ def log_model(
     signature = ModelSignature(
         inputs=Schema([TensorSpec(np.dtype(np.float32), (-1, *input_shape), "measurements")]),
         outputs=Schema([TensorSpec(np.dtype(np.float32), (-1, *output_shape), "eta")]),
+        # predict(..., params={"refine_steps": N}): instance-wise refinement (tracking.pyfunc)
+        params=ParamSchema([ParamSpec("refine_steps", "long", 0), ParamSpec("refine_lr", "double", 1e-3)]),
     )
     client = MlflowClient(tracking_uri)
     run = client.get_run(run_id)

@@ -98,13 +98,37 @@ class PinowavePyfunc:
         """eta [m] ``(batch, nx, nt)`` float32 from measurements ``(batch, a, b)``.
 
         ``model_input`` is the array, or ``{"measurements": array}`` as MLflow passes it after
-        checking the signature's named tensor.
+        checking the signature's named tensor. ``params={"refine_steps": N, "refine_lr": lr}``
+        refines each sample on its own loss first (buoy models; ``pinowave reconstruct
+        --refine_steps`` does the same), as the signature's parameters declare.
         """
         if isinstance(model_input, dict):
             model_input = model_input["measurements"]
         measurements = torch.as_tensor(np.asarray(model_input, dtype=np.float32))
+        steps = int((params or {}).get("refine_steps") or 0)
+        if steps:
+            return self._refined(measurements, steps, float((params or {}).get("refine_lr", 1e-3))).numpy()
         with torch.no_grad():
             return self.reconstructor(measurements).numpy()
+
+    def _refined(self, measurements: torch.Tensor, steps: int, lr: float) -> torch.Tensor:
+        from pinowave.training.module import PINOModule
+
+        model, layout = self.config["model"], self.config["data"]
+        if model.get("case") != "buoy":
+            # A radar model's loss also needs the calibration buoy's series, which predict does not take.
+            raise PinowaveError(
+                f"refine_steps: predict refines buoy models only, this one is a {model.get('case')} model "
+                "(use pinowave reconstruct --refine_steps)"
+            )
+        if steps < 0 or not lr > 0:
+            raise PinowaveError(f"refine_steps must be >= 0 and refine_lr > 0, got {steps} and {lr:g}")
+        hparams = {k: v for k, v in model.items() if not k.startswith("_")}
+        refiner = PINOModule.for_inference(self.reconstructor, hparams, dt=float(layout["dt"]), refine_steps=steps, refine_lr=lr)
+        sensors = torch.as_tensor(layout["sensor_index"], dtype=torch.int64)
+        batch = {"input": measurements, "eta_cal": measurements, "sensor_index": sensors.expand(measurements.shape[0], -1)}
+        eta, _ = refiner.refined_fields(batch)
+        return eta
 
 
 def _load_pyfunc(data_path: str) -> PinowavePyfunc:

@@ -93,7 +93,7 @@ def reconstruct(
     )
     target = torch.device(device or ("cuda" if torch.cuda.is_available() else "cpu"))
     reconstructor = reconstructor.to(target).eval()
-    fields_of = fields_function(reconstructor, model, tracking_uri, data, refine_steps=refine_steps, refine_lr=refine_lr, device=target)
+    fields_of = fields_function(reconstructor, model, tracking_uri, dt=data.dt, refine_steps=refine_steps, refine_lr=refine_lr, device=target)
 
     loader = data.predict_dataloader()
     eta = np.empty((len(data.dataset("predict")), data.nx, data.nt), np.float32)
@@ -203,21 +203,25 @@ def fields_function(
     reconstructor: torch.nn.Module,
     model: str,
     tracking_uri: str | None,
-    data,
     *,
+    dt: float,
     refine_steps: int,
     refine_lr: float,
     device: torch.device,
 ) -> Callable[[dict], tuple[torch.Tensor, torch.Tensor]]:
     """``batch -> (eta, phis)``, each ``(batch, nx, nt)`` on ``device`` without gradients: the
     reconstructor's fields, or with ``refine_steps`` its instance-wise refined ones (the loss
-    rebuilt from the training hyperparameters of ``model``, on the grid of ``data``)."""
+    rebuilt from the training hyperparameters of ``model``, on a time grid of step ``dt`` [s]).
+
+    ``batch`` holds what the loss reads (:mod:`pinowave.data.datamodule`): ``input``, and for
+    refinement ``eta_cal``, ``sensor_index`` and optionally ``eta_cal_valid`` (plus the radar
+    keys of a radar model)."""
     if not refine_steps:
         return lambda batch: reconstructor.fields(batch["input"].to(device))
     from pinowave.training.module import PINOModule
 
     refiner = PINOModule.for_inference(
-        reconstructor, _training_hyperparameters(model, tracking_uri), dt=data.dt, refine_steps=refine_steps, refine_lr=refine_lr
+        reconstructor, _training_hyperparameters(model, tracking_uri), dt=dt, refine_steps=refine_steps, refine_lr=refine_lr
     ).to(device)
     return lambda batch: refiner.refined_fields({key: value.to(device) for key, value in batch.items() if isinstance(value, torch.Tensor)})
 
