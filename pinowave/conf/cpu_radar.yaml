@@ -37,6 +37,7 @@ model:
   radar_weight: 1.0             # not in the paper (0); 4 and more, or radar noise of 10 % of the intensity range, let the fields shrink to nothing unless model.radar_amplitude_gate is on (docs/radar.md)
   lr: 0.003
   lr_schedule: budget  # linear decay to 0 over the 28 min (docs/training.md)
+  refine_steps: 0      # instance-wise refinement at test/predict, off; for case B 40 steps at lr 3e-4 (--model.refine_steps 40 --model.refine_lr 3e-4: test SSP(eta) 0.1145 -> 0.1057, 3.8 s a sample); 160 steps overfit the one buoy (docs/radar.md)
 data:
   path: data/paper.h5
   generate_config: paper            # a packaged generation config (pinowave/conf/data/paper.yaml), or a YAML path
