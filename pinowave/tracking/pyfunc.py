@@ -105,9 +105,10 @@ class PinowavePyfunc:
         if isinstance(model_input, dict):
             model_input = model_input["measurements"]
         measurements = torch.as_tensor(np.asarray(model_input, dtype=np.float32))
-        steps = int((params or {}).get("refine_steps") or 0)
+        params = params or {}
+        steps = int(params.get("refine_steps") or 0)
         if steps:
-            return self._refined(measurements, steps, float((params or {}).get("refine_lr", 1e-3))).numpy()
+            return self._refined(measurements, steps, float(params.get("refine_lr", 1e-3))).numpy()
         with torch.no_grad():
             return self.reconstructor(measurements).numpy()
 
@@ -121,10 +122,8 @@ class PinowavePyfunc:
                 f"refine_steps: predict refines buoy models only, this one is a {model.get('case')} model "
                 "(use pinowave reconstruct --refine_steps)"
             )
-        if steps < 0 or not lr > 0:
-            raise PinowaveError(f"refine_steps must be >= 0 and refine_lr > 0, got {steps} and {lr:g}")
-        hparams = {k: v for k, v in model.items() if not k.startswith("_")}
-        refiner = PINOModule.for_inference(self.reconstructor, hparams, dt=float(layout["dt"]), refine_steps=steps, refine_lr=lr)
+        # PINOModule checks the two settings (one-line errors) and ignores the keys it does not take.
+        refiner = PINOModule.for_inference(self.reconstructor, model, dt=float(layout["dt"]), refine_steps=steps, refine_lr=lr)
         sensors = torch.as_tensor(layout["sensor_index"], dtype=torch.int64)
         batch = {"input": measurements, "eta_cal": measurements, "sensor_index": sensors.expand(measurements.shape[0], -1)}
         eta, _ = refiner.refined_fields(batch)
