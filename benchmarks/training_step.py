@@ -6,6 +6,8 @@ Sizes a training config for a machine before spending hours on it, e.g. ``conf/c
     python benchmarks/training_step.py --nx 500 --nt 250 --layers 2 --modes 24 --width 12 --batch 4
     python benchmarks/training_step.py --nx 244 --nt 244 --layers 2 --modes 16 --width 8     # quickstart
     python benchmarks/training_step.py --modes 64 --time_padding 12 6 --rounds 3   # FFT lengths 262 and 256 side by side
+    python benchmarks/training_step.py --nx 500 --nt 125 --layers 5 --modes 128 --width 12 --time_padding 3 --rounds 3 \
+        --variant time_modes=32 --variant modes=192,counter_modes=32,time_modes=40   # two mode layouts side by side
 
 Prints seconds per sample (the fastest of ``--repeats`` calls, as timeit does, since on a shared
 machine slower calls measure the neighbours) for the network alone, the loss alone, the whole
@@ -19,6 +21,7 @@ import argparse
 import time
 
 import torch
+import yaml
 
 from pinowave.sensors import buoy_indices
 from pinowave.training.module import PINOModule
@@ -51,7 +54,12 @@ def main() -> None:
     )
     parser.add_argument("--batch", type=int, default=4)
     parser.add_argument("--repeats", type=int, default=5)
-    parser.add_argument("--rounds", type=int, default=1, help="interleaved rounds over the --time_padding values")
+    parser.add_argument(
+        "--variant", action="append", default=None, metavar="KEY=VALUE[,KEY=VALUE]",
+        help="PINOModule settings over the others, timed side by side (repeat it; replaces the --time_padding list, "
+        "whose first value then applies to all)",
+    )
+    parser.add_argument("--rounds", type=int, default=1, help="interleaved rounds over the variants")
     parser.add_argument("--train_samples", type=int, default=634)
     parser.add_argument("--val_samples", type=int, default=211)
     args = parser.parse_args()
@@ -59,29 +67,35 @@ def main() -> None:
     measurements = torch.randn(args.batch, 5, args.nt)
     calibration = 0.5 * torch.randn(args.batch, 5, args.nt)
     sensors = buoy_indices(args.nx, 5)
-    results: dict[int | None, list[tuple[float, float, float, float]]] = {p: [] for p in args.time_padding}
+    base = dict(
+        nx=args.nx, nt=args.nt, dx=args.dx, dt=args.dt, layers=args.layers, modes=args.modes,
+        width=args.width, padding=args.padding,
+    )
+    if args.variant:
+        variants = {text: {**base, "time_padding": args.time_padding[0], **parse_settings(text)} for text in args.variant}
+    else:
+        variants = {f"time_padding={p}": {**base, "time_padding": p} for p in args.time_padding}
+    results: dict[str, list[tuple[float, float, float, float]]] = {name: [] for name in variants}
     modules = {}
-    for time_padding in args.time_padding:
+    for name, settings in variants.items():
         torch.manual_seed(0)
-        modules[time_padding] = PINOModule(
-            nx=args.nx, nt=args.nt, dx=args.dx, dt=args.dt, layers=args.layers, modes=args.modes,
-            width=args.width, padding=args.padding, time_padding=time_padding,
-        )
+        modules[name] = PINOModule(**settings)
     # Rounds interleave the variants, so that a noisy neighbour slows all of them alike.
     for _ in range(args.rounds):
-        for time_padding, module in modules.items():
-            results[time_padding].append(time_module(module, measurements, calibration, sensors, args))
+        for name, module in modules.items():
+            results[name].append(time_module(module, measurements, calibration, sensors, args))
 
     first = None
-    for time_padding, rounds in results.items():
-        module = modules[time_padding]
+    for name, rounds in results.items():
+        module = modules[name]
         t_network, t_loss, t_step, t_eval = (min(values) for values in zip(*rounds, strict=True))
         first = t_step if first is None else first
         epoch = t_step * args.train_samples + t_eval * args.val_samples
         network = module.reconstructor.network
         print(
-            f"grid {args.nx} x {args.nt} padded to {args.nx + network.padding} x {args.nt + network.time_padding}, "
-            f"layers {args.layers}, modes {args.modes}, width {args.width}, "
+            f"{name}: grid {args.nx} x {args.nt} padded to {args.nx + network.padding} x {args.nt + network.time_padding}, "
+            f"layers {network.layers}, modes {network.modes} (towards -x {network.counter_modes or network.modes}, "
+            f"t {network.time_modes or network.modes}), width {network.width}, "
             f"{module.n_weights:,} weights, batch {args.batch}, {torch.get_num_threads()} threads"
         )
         print(f"  network fwd+bwd {t_network:.3f} s/sample, loss fwd+bwd {t_loss:.3f} s/sample")
@@ -90,6 +104,18 @@ def main() -> None:
             f"validation {t_eval:.3f} s/sample"
         )
         print(f"  epoch of {args.train_samples} train + {args.val_samples} val samples: {epoch / 60:.1f} min")
+
+
+def parse_settings(text: str) -> dict[str, object]:
+    """``"modes=192,counter_modes=32"`` -> ``{"modes": 192, "counter_modes": 32}``: values are read
+    as YAML reads them (numbers, ``null``, words)."""
+    settings = {}
+    for item in text.split(","):
+        key, _, value = item.partition("=")
+        if not key.strip() or not value.strip():
+            raise SystemExit(f"--variant {text!r}: expected KEY=VALUE[,KEY=VALUE], got {item!r}")
+        settings[key.strip()] = yaml.safe_load(value)
+    return settings
 
 
 def time_module(module, measurements, calibration, sensors, args) -> tuple[float, float, float, float]:

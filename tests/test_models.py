@@ -74,9 +74,9 @@ def naive_spectral_conv(latent: torch.Tensor, conv: SpectralConv2d) -> torch.Ten
     0 and the Nyquist one stand for themselves and their conjugate, hence weight 2.
     """
     _, _, nx, nt = latent.shape
-    modes, time_modes = conv.modes, conv.time_modes
+    modes, time_modes, counter_modes = conv.modes, conv.time_modes, conv.counter_modes
     dtype = torch.complex128
-    kx = torch.cat([torch.arange(modes), torch.arange(nx - modes, nx)]).to(
+    kx = torch.cat([torch.arange(counter_modes), torch.arange(nx - modes, nx)]).to(
         torch.float64
     )
     kt = torch.arange(time_modes, dtype=torch.float64)
@@ -91,8 +91,8 @@ def naive_spectral_conv(latent: torch.Tensor, conv: SpectralConv2d) -> torch.Ten
     ]
     mixed = torch.cat(
         [
-            torch.einsum("bixy,ioxy->boxy", spectrum[:, :, :modes], weights[0]),
-            torch.einsum("bixy,ioxy->boxy", spectrum[:, :, modes:], weights[1]),
+            torch.einsum("bixy,ioxy->boxy", spectrum[:, :, :counter_modes], weights[0]),
+            torch.einsum("bixy,ioxy->boxy", spectrum[:, :, counter_modes:], weights[1]),
         ],
         dim=2,
     )
@@ -320,20 +320,25 @@ def test_truncated_rfft_value_and_gradient(length, n_modes):
 
 
 @pytest.mark.parametrize(
-    ("nx", "nt", "modes", "time_modes"),
+    ("nx", "nt", "modes", "time_modes", "counter_modes"),
     [
-        (12, 10, 3, None),
-        (11, 9, 4, None),
-        (8, 10, 4, None),  # 2*modes == nx: all x-modes kept
-        (10, 8, 5, None),  # modes == nt//2 + 1: the t Nyquist frequency kept
-        (9, 7, 4, None),  # odd: modes == nt//2 + 1 without a Nyquist frequency
-        (12, 10, 5, 2),  # more x-modes than t-modes (waves: along their dispersion relation)
-        (12, 10, 2, 6),  # fewer, up to the t Nyquist frequency
+        (12, 10, 3, None, None),
+        (11, 9, 4, None, None),
+        (8, 10, 4, None, None),  # 2*modes == nx: all x-modes kept
+        (10, 8, 5, None, None),  # modes == nt//2 + 1: the t Nyquist frequency kept
+        (9, 7, 4, None, None),  # odd: modes == nt//2 + 1 without a Nyquist frequency
+        (12, 10, 5, 2, None),  # more x-modes than t-modes (waves: along their dispersion relation)
+        (12, 10, 2, 6, None),  # fewer, up to the t Nyquist frequency
+        (12, 10, 7, 3, 2),  # more modes towards +x than towards -x
+        (12, 10, 2, None, 5),  # and the other way round
+        (11, 9, 8, 4, 3),  # modes + counter_modes == nx: all x-modes kept
+        (12, 10, 6, 4, 1),  # towards -x only the zero mode (which carries the bias)
     ],
 )
-def test_spectral_conv_matches_naive_dft(nx, nt, modes, time_modes):
-    conv = SpectralConv2d(width=3, modes=modes, time_modes=time_modes, dtype=torch.float64)
+def test_spectral_conv_matches_naive_dft(nx, nt, modes, time_modes, counter_modes):
+    conv = SpectralConv2d(width=3, modes=modes, time_modes=time_modes, counter_modes=counter_modes, dtype=torch.float64)
     assert conv.weight_kx_negative.shape == (modes, time_modes or modes, 3, 3, 2)
+    assert conv.weight_kx_nonnegative.shape == (counter_modes or modes, time_modes or modes, 3, 3, 2)
     # symmetric weights would hide a wrong pairing of modes and weights
     nn.init.normal_(conv.weight_kx_nonnegative)
     nn.init.normal_(conv.weight_kx_negative)
@@ -344,6 +349,44 @@ def test_spectral_conv_matches_naive_dft(nx, nt, modes, time_modes):
     torch.testing.assert_close(
         conv(latent, bias=bias), expected + bias[:, None, None], rtol=1e-10, atol=1e-12
     )
+
+
+def test_the_negative_x_modes_carry_the_waves_travelling_towards_plus_x():
+    # With one non-negative x-mode (the mean) and unit weights, the layer keeps a wave
+    # cos(k x - omega t) that travels towards +x and removes its mirror cos(k x + omega t).
+    nx, nt, width = 16, 12, 2
+    conv = SpectralConv2d(width=width, modes=6, time_modes=4, counter_modes=1, dtype=torch.float64)
+    identity = torch.zeros_like(conv.weight_kx_negative)
+    identity[..., 0] = torch.eye(width, dtype=torch.float64)
+    with torch.no_grad():
+        conv.weight_kx_negative.copy_(identity)
+        conv.weight_kx_nonnegative.copy_(identity[:1])
+    x = torch.arange(nx, dtype=torch.float64)[:, None] * (2 * math.pi / nx)
+    t = torch.arange(nt, dtype=torch.float64)[None, :] * (2 * math.pi / nt)
+    towards_plus_x = torch.cos(3 * x - 2 * t).expand(1, width, nx, nt)
+    towards_minus_x = torch.cos(3 * x + 2 * t).expand(1, width, nx, nt)
+    torch.testing.assert_close(conv(towards_plus_x), towards_plus_x, rtol=0, atol=1e-12)
+    torch.testing.assert_close(conv(towards_minus_x), torch.zeros_like(towards_minus_x), rtol=0, atol=1e-12)
+
+
+def test_counter_modes_default_to_modes_and_must_fit_the_padded_x_axis():
+    paper = small_pino("buoy", 16, 12, modes=4, padding=3)
+    assert paper.counter_modes is None and paper.fourier_layers[0].spectral.counter_modes == 4
+    directional = small_pino("buoy", 16, 12, modes=8, counter_modes=2, padding=3, time_modes=3)
+    spectral = directional.fourier_layers[0].spectral
+    assert spectral.weight_kx_negative.shape[:2] == (8, 3)
+    assert spectral.weight_kx_nonnegative.shape[:2] == (2, 3)
+    # the paper's 4 w^2 m^2 per layer becomes 2 w^2 (modes + counter_modes) time_modes
+    assert count_weights(directional) - count_weights(small_pino("buoy", 16, 12, modes=4, padding=3, time_modes=3)) == (
+        2 * 2 * 3**2 * ((8 + 2) - (4 + 4)) * 3
+    )
+    assert directional(torch.randn(2, 3, 12)).shape == (2, 16, 12)
+    with pytest.raises(
+        PINOError, match=r"modes=12 and counter_modes=8 do not fit x: needs modes \+ counter_modes = 20 <= nx \+ padding = 19"
+    ):
+        small_pino("buoy", 16, 12, modes=12, counter_modes=8, padding=3, time_modes=3)
+    with pytest.raises(PINOError, match="counter_modes"):
+        small_pino("buoy", 16, 12, counter_modes=0)
 
 
 def test_fourier_layer_is_gelu_of_spectral_plus_pointwise():

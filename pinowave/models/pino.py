@@ -82,14 +82,20 @@ class PINO(nn.Module):
     layers : int
         Number of Fourier layers ``n_F``.
     modes : int
-        Fourier modes ``n_m`` kept per layer: x-modes ``[:modes]`` and ``[-modes:]``, t-modes
-        ``[:modes]`` (or ``[:time_modes]``). Needs ``2 * modes <= nx + padding`` and
+        Fourier modes ``n_m`` kept per layer: x-modes ``[-modes:]`` and ``[:modes]`` (or
+        ``[:counter_modes]``), t-modes ``[:modes]`` (or ``[:time_modes]``). Needs
+        ``2 * modes <= nx + padding`` (``modes + counter_modes``, where given) and
         ``modes <= (nt + time_padding)//2 + 1`` (``time_modes``, where given).
     width : int
         Number of latent channels ``n_w``.
     padding : int
         Zeros appended at the end of the x axis before the Fourier layers (paper: 12, so that
         500 -> 512), and of the t axis unless ``time_padding`` is given; removed before ``Q``.
+    counter_modes : int or None
+        x-modes ``[:counter_modes]`` kept per layer for the waves travelling towards -x;
+        ``None`` (the paper): ``modes``. The seas travel towards +x, so a few suffice and
+        ``modes`` can grow at the same cost (``SpectralConv2d``). Needs
+        ``modes + counter_modes <= nx + padding``.
     time_modes : int or None
         t frequencies kept per layer; ``None`` (the paper): ``modes``. On the paper grid at
         dt = 0.4 s, 64 x-modes end at 0.20 rad/m (3.2 k_p at Lp = 100 m) while 64 t-modes reach
@@ -158,6 +164,7 @@ class PINO(nn.Module):
         padding: int = 12,
         *,
         time_modes: int | None = None,
+        counter_modes: int | None = None,
         time_padding: int | None = None,
         input_normalization: Literal["none", "standardize"] = "none",
         outputs: int = 1,
@@ -176,6 +183,9 @@ class PINO(nn.Module):
         self.layers = require_int("PINO", "layers", layers, minimum=1)
         self.modes = require_int("PINO", "modes", modes, minimum=1)
         self.time_modes = None if time_modes is None else require_int("PINO", "time_modes", time_modes, minimum=1)
+        self.counter_modes = (
+            None if counter_modes is None else require_int("PINO", "counter_modes", counter_modes, minimum=1)
+        )
         self.width = require_int("PINO", "width", width, minimum=1)
         self.padding = require_int("PINO", "padding", padding, minimum=0)
         self.time_padding = (
@@ -183,7 +193,7 @@ class PINO(nn.Module):
         )
         check_modes_fit(
             self.modes, self.nx + self.padding, self.nt + self.time_padding, time_modes=self.time_modes,
-            who="PINO ", x_axis="nx + padding", t_axis="(nt + time_padding)",
+            counter_modes=self.counter_modes, who="PINO ", x_axis="nx + padding", t_axis="(nt + time_padding)",
         )
         if input_normalization not in INPUT_NORMALIZATIONS:
             raise PINOError(
@@ -204,7 +214,8 @@ class PINO(nn.Module):
         self.lift_sensors = nn.Linear(self.n_sensors, lifted_length, **factory)
         self.lift_channels = nn.Linear(1, self.width, **factory)
         self.fourier_layers = nn.ModuleList(
-            FourierLayer(self.width, self.modes, time_modes=self.time_modes, **factory) for _ in range(self.layers)
+            FourierLayer(self.width, self.modes, time_modes=self.time_modes, counter_modes=self.counter_modes, **factory)
+            for _ in range(self.layers)
         )
         widths = (self.width, *PROJECTION_WIDTHS, self.outputs)
         self.project = nn.Sequential(
@@ -380,7 +391,8 @@ class PINO(nn.Module):
     def extra_repr(self) -> str:
         return (
             f"case={self.case!r}, n_sensors={self.n_sensors}, nx={self.nx}, nt={self.nt}, "
-            f"layers={self.layers}, modes={self.modes}, time_modes={self.time_modes}, width={self.width}, "
+            f"layers={self.layers}, modes={self.modes}, time_modes={self.time_modes}, "
+            f"counter_modes={self.counter_modes}, width={self.width}, "
             f"padding={self.padding}, "
             f"time_padding={self.time_padding}, "
             f"input_normalization={self.input_normalization!r}, outputs={self.outputs}"

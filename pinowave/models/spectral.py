@@ -28,19 +28,25 @@ def check_modes_fit(
     nt: int,
     *,
     time_modes: int | None = None,
+    counter_modes: int | None = None,
     who: str = "",
     x_axis: str = "nx",
     t_axis: str = "nt",
 ) -> None:
     """Raise ``PINOError`` unless a ``nx`` x ``nt`` (padded) grid holds the kept modes.
 
-    The x axis holds ``2 * modes`` distinct wavenumbers only if ``2 * modes <= nx``; the
-    ``rfft`` along t has ``nt // 2 + 1`` frequencies for the ``time_modes`` (None: ``modes``).
-    ``who`` prefixes the message, and ``x_axis``, ``t_axis`` say how the caller's sizes make up
-    ``nx`` and ``nt``.
+    The x axis holds ``modes + counter_modes`` distinct wavenumbers (``2 * modes`` where
+    ``counter_modes`` is None) only if they are at most ``nx``; the ``rfft`` along t has
+    ``nt // 2 + 1`` frequencies for the ``time_modes`` (None: ``modes``). ``who`` prefixes the
+    message, and ``x_axis``, ``t_axis`` say how the caller's sizes make up ``nx`` and ``nt``.
     """
-    if 2 * modes > nx:
+    if counter_modes is None and 2 * modes > nx:
         raise PINOError(f"{who}modes={modes} does not fit x: needs 2*modes={2 * modes} <= {x_axis} = {nx}")
+    if counter_modes is not None and modes + counter_modes > nx:
+        raise PINOError(
+            f"{who}modes={modes} and counter_modes={counter_modes} do not fit x: needs "
+            f"modes + counter_modes = {modes + counter_modes} <= {x_axis} = {nx}"
+        )
     name, kept = ("modes", modes) if time_modes is None else ("time_modes", time_modes)
     if kept > nt // 2 + 1:
         raise PINOError(f"{who}{name}={kept} does not fit t: needs {name} <= {t_axis}//2 + 1 = {nt // 2 + 1}")
@@ -135,17 +141,29 @@ class SpectralConv2d(nn.Module):
 
     The upper path ``R_Li`` of a Fourier layer (paper Fig. 2; Li et al. 2020, Eq. 4). The field
     is transformed with an FFT along x and an ``rfft`` along t; the modes kept are the x
-    wavenumbers ``[:modes]`` and ``[-modes:]`` (non-negative and negative) times the t
-    frequencies ``[:modes]``; each kept mode ``(kx, kt)`` is multiplied by its own complex
-    ``(width, width)`` matrix over the channels; all other modes are set to zero before the
-    inverse transform.
+    wavenumbers ``[-modes:]`` and ``[:counter_modes]`` (negative and non-negative; both
+    ``modes`` in the paper) times the t frequencies ``[:time_modes]``; each kept mode
+    ``(kx, kt)`` is multiplied by its own complex ``(width, width)`` matrix over the
+    channels; all other modes are set to zero before the inverse transform.
+
+    The two x blocks are the two directions of travel. The ``rfft`` keeps the components
+    ``exp(+i omega t)``, omega >= 0, so a mode ``exp(i (kx x + omega t))`` travels towards +x
+    when kx < 0 and towards -x when kx >= 0. pinowave's seas run towards +x (the direction
+    ``physics.linear_potential`` assumes): 99 % of their energy lies in the ``[-modes:]``
+    block, and the paper's layout spends half its weights on the other one. Fewer
+    ``counter_modes`` pay for more ``modes`` at the same cost (docs/ablation.md,
+    "Fourier modes in the direction of travel").
 
     Parameters
     ----------
     width : int
         Number of channels ``n_w`` of the latent field (input and output).
     modes : int
-        Number of modes ``n_m`` kept per side in x (and along t, unless ``time_modes``).
+        Number of modes ``n_m`` kept in x for the waves travelling towards +x (kx < 0), and
+        for those towards -x unless ``counter_modes``; along t, unless ``time_modes``.
+    counter_modes : int, optional
+        x-modes kept for the waves travelling towards -x (kx >= 0, the zero mode included);
+        None (the paper): ``modes``.
     time_modes : int, optional
         Number of t frequencies kept; None (the paper): ``modes``. Waves tie the two axes by
         their dispersion relation, so the frequencies that matter can end long before the
@@ -156,8 +174,9 @@ class SpectralConv2d(nn.Module):
     Attributes
     ----------
     weight_kx_nonnegative, weight_kx_negative : torch.nn.Parameter
-        Real tensors ``(modes, time_modes, width, width, 2)``: real and imaginary parts of the
-        complex weights for the x-modes ``[:modes]`` and ``[-modes:]``. Entry
+        Real tensors ``(counter_modes, time_modes, width, width, 2)`` and ``(modes, time_modes,
+        width, width, 2)``: real and imaginary parts of the complex weights for the x-modes
+        ``[:counter_modes]`` and ``[-modes:]``. Entry
         ``[kx, kt, i, o]`` is the authors' ``weights[i, o, kx, kt]``: stored mode-major so the
         contraction is a batched matrix product that never copies the weights, and as real
         pairs so ``.double()``/``.to(dtype)`` convert them like every other parameter (both
@@ -171,6 +190,7 @@ class SpectralConv2d(nn.Module):
         modes: int,
         *,
         time_modes: int | None = None,
+        counter_modes: int | None = None,
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
     ) -> None:
@@ -180,10 +200,13 @@ class SpectralConv2d(nn.Module):
         self.time_modes = self.modes if time_modes is None else require_int(
             "SpectralConv2d", "time_modes", time_modes, minimum=1
         )
-        shape = (self.modes, self.time_modes, self.width, self.width, 2)
+        self.counter_modes = self.modes if counter_modes is None else require_int(
+            "SpectralConv2d", "counter_modes", counter_modes, minimum=1
+        )
         factory = {"device": device, "dtype": dtype}
-        self.weight_kx_nonnegative = nn.Parameter(torch.empty(shape, **factory))
-        self.weight_kx_negative = nn.Parameter(torch.empty(shape, **factory))
+        channels = (self.width, self.width, 2)
+        self.weight_kx_nonnegative = nn.Parameter(torch.empty(self.counter_modes, self.time_modes, *channels, **factory))
+        self.weight_kx_negative = nn.Parameter(torch.empty(self.modes, self.time_modes, *channels, **factory))
         self.reset_parameters()
 
     def reset_parameters(self) -> None:
@@ -193,8 +216,10 @@ class SpectralConv2d(nn.Module):
 
     def check_grid(self, nx: int, nt: int) -> None:
         """Raise ``PINOError`` unless a ``nx`` x ``nt`` grid holds the kept modes (:func:`check_modes_fit`)."""
-        separate = None if self.time_modes == self.modes else self.time_modes  # names it in the message
-        check_modes_fit(self.modes, nx, nt, time_modes=separate)
+        # name a separate setting in the message only where there is one
+        separate = None if self.time_modes == self.modes else self.time_modes
+        counter = None if self.counter_modes == self.modes else self.counter_modes
+        check_modes_fit(self.modes, nx, nt, time_modes=separate, counter_modes=counter)
 
     def forward(
         self, latent: torch.Tensor, bias: torch.Tensor | None = None
@@ -204,7 +229,7 @@ class SpectralConv2d(nn.Module):
         Parameters
         ----------
         latent : torch.Tensor
-            Real field ``(batch, width, nx, nt)`` with ``2 * modes <= nx`` and
+            Real field ``(batch, width, nx, nt)`` with ``modes + counter_modes <= nx`` and
             ``time_modes <= nt // 2 + 1``.
         bias : torch.Tensor, optional
             ``(width,)`` constant added to every point of the output channels. It is added to
@@ -218,16 +243,16 @@ class SpectralConv2d(nn.Module):
         """
         batch, width, nx, nt = latent.shape
         self.check_grid(nx, nt)
-        modes = self.modes
+        modes, counter_modes = self.modes, self.counter_modes
         # t first: the rfft halves the data, the truncation keeps time_modes of nt//2+1
         # columns, and the x transform then runs on those columns only
         spectrum = torch.fft.fft(truncated_rfft(latent, self.time_modes), dim=-2)
-        mixed_nonnegative = _mix_modes(spectrum[..., :modes, :], self.weight_kx_nonnegative)
+        mixed_nonnegative = _mix_modes(spectrum[..., :counter_modes, :], self.weight_kx_nonnegative)
         mixed_negative = _mix_modes(spectrum[..., nx - modes :, :], self.weight_kx_negative)
         blocks = [mixed_nonnegative, mixed_negative]
-        if 2 * modes < nx:
+        if modes + counter_modes < nx:
             blocks.insert(
-                1, mixed_nonnegative.new_zeros(batch, width, nx - 2 * modes, self.time_modes)
+                1, mixed_nonnegative.new_zeros(batch, width, nx - modes - counter_modes, self.time_modes)
             )
         spectrum = torch.cat(blocks, dim=-2)
         if bias is not None:
@@ -243,7 +268,7 @@ class FourierLayer(nn.Module):
     ----------
     width : int
         Number of channels ``n_w`` of the latent field.
-    modes, time_modes : int
+    modes, time_modes, counter_modes : int
         Fourier modes kept by the spectral path, see ``SpectralConv2d``.
     device, dtype
         Factory arguments of the parameters.
@@ -265,12 +290,13 @@ class FourierLayer(nn.Module):
         modes: int,
         *,
         time_modes: int | None = None,
+        counter_modes: int | None = None,
         device: torch.device | str | None = None,
         dtype: torch.dtype | None = None,
     ) -> None:
         super().__init__()
         factory = {"device": device, "dtype": dtype}
-        self.spectral = SpectralConv2d(width, modes, time_modes=time_modes, **factory)
+        self.spectral = SpectralConv2d(width, modes, time_modes=time_modes, counter_modes=counter_modes, **factory)
         self.pointwise_weight = nn.Parameter(torch.empty(width, width, **factory))
         self.pointwise_bias = nn.Parameter(torch.empty(width, **factory))
         self._reset_pointwise()  # the spectral weights were drawn by SpectralConv2d

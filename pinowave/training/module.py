@@ -93,6 +93,9 @@ class PINOModule(LightningModule):
             the t axis unless ``time_padding`` is set.
         time_modes: Fourier t frequencies kept per layer; ``None``: ``modes`` (paper). See
             ``PINO``: 128 x-modes with 32 t-modes follow the dispersion relation on the paper grid.
+        counter_modes: Fourier x-modes kept per layer for waves travelling towards -x;
+            ``None``: ``modes`` (paper). See ``PINO``: the seas travel towards +x, so few of
+            these free the weights for more ``modes``.
         time_padding: Zero padding at the end of the t axis; ``None``: ``padding`` (paper).
             Pick it so that ``nt + time_padding`` is a fast FFT length (e.g. 250 + 6 = 256).
         input_normalization: ``"none"`` (paper) or ``"standardize"``: measurements are
@@ -163,6 +166,7 @@ class PINOModule(LightningModule):
         width: int = 32,
         padding: int = 12,
         time_modes: int | None = None,
+        counter_modes: int | None = None,
         time_padding: int | None = None,
         input_normalization: Literal["none", "standardize"] = "none",
         surface_potential: Literal["linear", "network", "linear_plus_network"] = "linear",
@@ -243,6 +247,7 @@ class PINOModule(LightningModule):
             # checkpoints written before the option pad both axes alike
             time_padding=h.get("time_padding"),
             time_modes=h.get("time_modes"),
+            counter_modes=h.get("counter_modes"),
             input_normalization=h.get("input_normalization", "none"),
             outputs=1 if self._surface_potential == "linear" else 2,
         )
