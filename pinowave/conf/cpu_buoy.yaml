@@ -21,9 +21,10 @@ trainer:
   accelerator: cpu
   devices: 1
 model:
-  layers: 5            # 11.8 M weights: test SSP(eta) 0.1063 in 24 epochs of the 28 min against 0.1099 with 4 layers in 26 (paired -0.0037, better on 210 of 211), 0.1133 with 3 and 0.1286 with 2 (docs/ablation.md, "Depth" and "Two seeds ..., and a fifth layer")
-  modes: 128           # x wavenumbers of the 512 padded points: up to 0.40 rad/m (6.4 k_p at Lp = 100 m)
-  time_modes: 32       # t frequencies of the 128 padded points: up to 1.96 rad/s, the frequency of 0.39 rad/m waves; same weights as 64 x 64, test SSP(eta) 0.1419 against 0.1474 (docs/ablation.md)
+  layers: 5            # 12.9 M weights with the modes below (11.8 M with 128 / 128 / 32: test SSP(eta) 0.1063 in 24 epochs of the 28 min against 0.1099 with 4 layers in 26 (paired -0.0037, better on 210 of 211), 0.1133 with 3 and 0.1286 with 2 (docs/ablation.md, "Depth" and "Two seeds ..., and a fifth layer"))
+  modes: 192           # x wavenumbers of the 512 padded points for the waves travelling towards +x (the seas' direction): up to 0.60 rad/m
+  counter_modes: 32    # those towards -x, which hold 0.9 % of the energy; 192 / 32 / 40 against the paper-like 128 / 128 / 32: test SSP(eta) 0.1008 against 0.1049 in 28 epochs each, better on 210 of 211 (docs/ablation.md, "Fourier modes in the direction of travel")
+  time_modes: 40       # t frequencies of the 128 padded points: up to 2.45 rad/s, the frequency of 0.6 rad/m waves
   width: 12
   padding: 12          # 500 -> 512 points along x in the Fourier layers
   time_padding: 3      # 125 -> 128 along t, a fast FFT length; the padded record is 102.4 s as with 250 + 6 at dt = 0.4 s
