@@ -32,18 +32,29 @@ import numpy as np
 from pinowave.physics.regions import central_slices
 
 
-def projection_ssp(
-    eta: np.ndarray, modes_x: int, modes_t: int, padding: int, time_padding: int, counter_modes: int | None = None
-) -> float:
-    """SSP of ``eta`` (nx, nt) against its projection onto the kept modes of the padded grid,
-    over the central region where the test metrics are taken (``physics.regions``)."""
+def padded_spectrum(eta: np.ndarray, padding: int, time_padding: int) -> tuple[np.ndarray, tuple[int, int]]:
+    """``eta`` (nx, nt) zero-padded as the layers pad it and transformed as they transform it (a
+    full FFT along x, a real one along t), with the padded shape."""
     padded = np.pad(eta, ((0, padding), (0, time_padding)))
-    spectrum = np.fft.rfft2(padded)  # full FFT along x, real FFT along t, as the layers
+    return np.fft.rfft2(padded), padded.shape
+
+
+def projection_ssp(
+    eta: np.ndarray,
+    spectrum: np.ndarray,
+    padded_shape: tuple[int, int],
+    modes_x: int,
+    modes_t: int,
+    counter_modes: int | None = None,
+) -> float:
+    """SSP of ``eta`` (nx, nt) against its projection onto the kept modes of its
+    ``padded_spectrum``, over the central region where the test metrics are taken
+    (``physics.regions``)."""
     kept = np.zeros_like(spectrum)
     counter = modes_x if counter_modes is None else counter_modes
     kept[:counter, :modes_t] = spectrum[:counter, :modes_t]
     kept[-modes_x:, :modes_t] = spectrum[-modes_x:, :modes_t]
-    projected = np.fft.irfft2(kept, s=padded.shape)[: eta.shape[0], : eta.shape[1]]
+    projected = np.fft.irfft2(kept, s=padded_shape)[: eta.shape[0], : eta.shape[1]]
     region = central_slices(*eta.shape)
     projected, eta = projected[region], eta[region]
     return float(np.linalg.norm(projected - eta) / (np.linalg.norm(projected) + np.linalg.norm(eta)))
@@ -69,13 +80,12 @@ def main() -> None:
         towards_minus_x = []
         for index in chosen:
             eta = file["eta"][index][:, :: args.t_stride].astype(np.float64)
-            power = np.abs(np.fft.rfft2(np.pad(eta, ((0, args.padding), (0, args.time_padding))))) ** 2
+            spectrum, padded_shape = padded_spectrum(eta, args.padding, args.time_padding)
+            power = np.abs(spectrum) ** 2
             half = power.shape[0] // 2
             towards_minus_x.append(power[1:half].sum() / (power[1:half].sum() + power[-half + 1 :].sum()))
             for modes in args.modes:
-                ssp = projection_ssp(
-                    eta, modes, args.time_modes or modes, args.padding, args.time_padding, args.counter_modes
-                )
+                ssp = projection_ssp(eta, spectrum, padded_shape, modes, args.time_modes or modes, args.counter_modes)
                 floors[modes][float(wavelengths[index])].append(ssp)
     print(f"{len(chosen)} samples (split {args.split}, eps < {args.max_steepness}); mean SSP(eta) of the projection")
     print(f"energy of the waves travelling towards -x (kx > 0): {np.mean(towards_minus_x):.2%} of the kx != 0 energy")

@@ -66,7 +66,8 @@ class PINO(nn.Module):
     The architecture of paper Fig. 2 as in the authors' code; its weight count is
     ``n_I (n_sensors + 1) + 2 w + layers (4 w^2 m^2 + w^2 + w) + 128 w + 4289`` with
     ``n_I = nx`` (buoy) or ``nt`` (radar), every entry of paper Tables A1/A2; a second
-    output adds the 33 weights of one more row of the last ``Q`` layer.
+    output adds the 33 weights of one more row of the last ``Q`` layer. With ``time_modes`` t and
+    ``counter_modes`` c the spectral part of a layer is ``2 w^2 (m + c) t`` instead of ``4 w^2 m^2``.
 
     Parameters
     ----------
