@@ -390,7 +390,7 @@ def test_counter_modes_default_to_modes_and_must_fit_the_padded_x_axis():
 
 
 def test_fourier_layer_is_gelu_of_spectral_plus_pointwise():
-    layer = FourierLayer(width=4, modes=3, dtype=torch.float64)
+    layer = FourierLayer(SpectralConv2d(width=4, modes=3, dtype=torch.float64))
     latent = torch.randn(2, 4, 9, 8, dtype=torch.float64)
     pointwise = F.conv2d(
         latent, layer.pointwise_weight[:, :, None, None], layer.pointwise_bias

@@ -16,7 +16,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from pinowave.models.errors import PINOError, require_int
-from pinowave.models.spectral import FourierLayer, check_modes_fit
+from pinowave.models.spectral import FourierLayer, SpectralConv2d, check_modes_fit
 from pinowave.sensors import CASE_NAMES, CaseName, SensorInputError, sensor_case
 
 __all__ = ["CASES", "INPUT_NORMALIZATIONS", "OUTPUTS", "PINO", "count_weights"]
@@ -215,7 +215,11 @@ class PINO(nn.Module):
         self.lift_sensors = nn.Linear(self.n_sensors, lifted_length, **factory)
         self.lift_channels = nn.Linear(1, self.width, **factory)
         self.fourier_layers = nn.ModuleList(
-            FourierLayer(self.width, self.modes, time_modes=self.time_modes, counter_modes=self.counter_modes, **factory)
+            FourierLayer(
+                SpectralConv2d(
+                    self.width, self.modes, time_modes=self.time_modes, counter_modes=self.counter_modes, **factory
+                )
+            )
             for _ in range(self.layers)
         )
         widths = (self.width, *PROJECTION_WIDTHS, self.outputs)

@@ -266,12 +266,9 @@ class FourierLayer(nn.Module):
 
     Parameters
     ----------
-    width : int
-        Number of channels ``n_w`` of the latent field.
-    modes, time_modes, counter_modes : int
-        Fourier modes kept by the spectral path, see ``SpectralConv2d``.
-    device, dtype
-        Factory arguments of the parameters.
+    spectral : SpectralConv2d
+        The upper path ``R_Li``, built with the modes to keep; the 1x1 path takes its width,
+        device and dtype.
 
     Attributes
     ----------
@@ -284,19 +281,11 @@ class FourierLayer(nn.Module):
         (uniform in ``+-1/sqrt(width)``), which the authors' code leaves in place.
     """
 
-    def __init__(
-        self,
-        width: int,
-        modes: int,
-        *,
-        time_modes: int | None = None,
-        counter_modes: int | None = None,
-        device: torch.device | str | None = None,
-        dtype: torch.dtype | None = None,
-    ) -> None:
+    def __init__(self, spectral: SpectralConv2d) -> None:
         super().__init__()
-        factory = {"device": device, "dtype": dtype}
-        self.spectral = SpectralConv2d(width, modes, time_modes=time_modes, counter_modes=counter_modes, **factory)
+        self.spectral = spectral
+        width = spectral.width
+        factory = {"device": spectral.weight_kx_negative.device, "dtype": spectral.weight_kx_negative.dtype}
         self.pointwise_weight = nn.Parameter(torch.empty(width, width, **factory))
         self.pointwise_bias = nn.Parameter(torch.empty(width, **factory))
         self._reset_pointwise()  # the spectral weights were drawn by SpectralConv2d
