@@ -16,14 +16,14 @@
 # Paper (n_F 3, m 128, w 32, 300 epochs max, GPU): test mean SSP(eta) = 0.1035.
 seed_everything: 0
 trainer:
-  max_epochs: 100           # not reached on 2 cores (24 epochs): the time below is the budget
+  max_epochs: 100           # not reached on 2 cores (17-28 epochs): the time below is the budget
   max_time: "00:00:28:00"   # the budget: training stops after 28 min (then test); best val checkpoint
   accelerator: cpu
   devices: 1
 model:
   layers: 5            # 12.9 M weights with the modes below (11.8 M with 128 / 128 / 32: test SSP(eta) 0.1063 in 24 epochs of the 28 min against 0.1099 with 4 layers in 26 (paired -0.0037, better on 210 of 211), 0.1133 with 3 and 0.1286 with 2 (docs/ablation.md, "Depth" and "Two seeds ..., and a fifth layer"))
   modes: 192           # x wavenumbers of the 512 padded points for the waves travelling towards +x (the seas' direction): up to 0.60 rad/m
-  counter_modes: 32    # those towards -x, which hold 0.9 % of the energy; 192 / 32 / 40 against the paper-like 128 / 128 / 32: test SSP(eta) 0.1008 against 0.1049 in 28 epochs each, better on 210 of 211 (docs/ablation.md, "Fourier modes in the direction of travel")
+  counter_modes: 32    # those towards -x, which hold 0.9 % of the energy; 192 / 32 / 40 against the paper-like 128 / 128 / 32: test SSP(eta) 0.1008 against 0.1049 in 28 epochs each, better on 210 of 211; 0.1025 in the 24 epochs of a 28-min run, still better on 183 of 211 (docs/ablation.md, "Fourier modes in the direction of travel")
   time_modes: 40       # t frequencies of the 128 padded points: up to 2.45 rad/s, the frequency of 0.6 rad/m waves
   width: 12
   padding: 12          # 500 -> 512 points along x in the Fourier layers
